@@ -1,0 +1,1 @@
+"""The PyBullet plant: quadrotor + 1-DoF arm + inclined work surface, sensors, truth, HIL bridge."""
