@@ -90,7 +90,12 @@ class VehicleConfig:
 
     mass_body_kg: float = _p(0.68, "kg", 0.05, 50.0, "mass of the body without the arm (m_B)")
     inertia_kgm2: tuple[float, float, float] = _p(
-        [0.007, 0.007, 0.012], "kg m^2", 1e-5, 10.0, "principal inertia of the body (Jxx, Jyy, Jzz)", length=3
+        [0.007, 0.007, 0.012],
+        "kg m^2",
+        1e-5,
+        10.0,
+        "principal inertia of the body (Jxx, Jyy, Jzz)",
+        length=3,
     )
     rotor_arm_m: float = _p(0.17, "m", 0.02, 2.0, "distance from the centre to each rotor hub")
     rotor_yaw_deg_frd: tuple[float, float, float, float] = _p(
@@ -102,19 +107,35 @@ class VehicleConfig:
         length=4,
     )
     rotor_ccw: tuple[bool, bool, bool, bool] = _p(
-        [True, True, False, False], "", desc="True where the rotor spins counter-clockwise seen from above", length=4
+        [True, True, False, False],
+        "",
+        desc="True where the rotor spins counter-clockwise seen from above",
+        length=4,
     )
-    rotor_height_m: float = _p(0.03, "m", -0.5, 0.5, "height of the rotor plane above the centre of gravity")
+    rotor_height_m: float = _p(
+        0.03, "m", -0.5, 0.5, "height of the rotor plane above the centre of gravity"
+    )
     rotor_radius_m: float = _p(0.1, "m", 0.01, 1.0, "propeller radius (geometry only)")
-    k_f: float = _p(8.54858e-6, "N/(rad/s)^2", 1e-9, 1e-2, "rotor thrust coefficient k_af: T = k_f Omega^2")
-    k_m_over_k_f: float = _p(0.016, "m", 0.0, 0.2, "drag moment over thrust: tau = k_m_over_k_f * T")
+    k_f: float = _p(
+        8.54858e-6, "N/(rad/s)^2", 1e-9, 1e-2, "rotor thrust coefficient k_af: T = k_f Omega^2"
+    )
+    k_m_over_k_f: float = _p(
+        0.016, "m", 0.0, 0.2, "drag moment over thrust: tau = k_m_over_k_f * T"
+    )
     omega_max_rad_s: float = _p(838.0, "rad/s", 10.0, 10000.0, "rotor speed at full command")
     omega_min_rad_s: float = _p(0.0, "rad/s", 0.0, 5000.0, "rotor speed at zero command (armed)")
     tau_up_s: float = _p(0.0125, "s", 0.0, 1.0, "motor time constant when speeding up")
     tau_down_s: float = _p(0.025, "s", 0.0, 1.0, "motor time constant when slowing down")
-    linear_drag_n_per_m_s: float = _p(0.0, "N/(m/s)", 0.0, 10.0, "linear aerodynamic drag on the body")
+    linear_drag_n_per_m_s: float = _p(
+        0.0, "N/(m/s)", 0.0, 10.0, "linear aerodynamic drag on the body"
+    )
     body_size_m: tuple[float, float, float] = _p(
-        [0.1, 0.1, 0.06], "m", 0.01, 2.0, "collision box of the central body (geometry only)", length=3
+        [0.1, 0.1, 0.06],
+        "m",
+        0.01,
+        2.0,
+        "collision box of the central body (geometry only)",
+        length=3,
     )
 
     @property
@@ -138,20 +159,30 @@ class ArmConfig:
 
     mass_kg: float = _p(0.08, "kg", 0.001, 10.0, "link mass m_E")
     length_m: float = _p(0.5, "m", 0.05, 3.0, "joint axis to tool tip")
-    cog_m: float = _p(0.25, "m", 0.0, 3.0, "joint axis to the link's centre of gravity, along the link")
+    cog_m: float = _p(
+        0.25, "m", 0.0, 3.0, "joint axis to the link's centre of gravity, along the link"
+    )
     joint_offset_m: float = _p(0.05, "m", -1.0, 1.0, "joint position on body +Z (up) from the CoG")
     tip_radius_m: float = _p(0.01, "m", 0.001, 0.1, "radius of the tool-tip collision sphere")
     link_radius_m: float = _p(0.008, "m", 0.001, 0.1, "link radius (geometry and inertia)")
     alpha_min_deg: float = _p(-90.0, "deg", -180.0, 0.0, "joint lower limit")
     alpha_max_deg: float = _p(90.0, "deg", 0.0, 180.0, "joint upper limit")
-    servo_range_deg: float = _p(90.0, "deg", 1.0, 180.0, "joint angle at servo command +1 (-1 gives the negative)")
+    servo_range_deg: float = _p(
+        90.0, "deg", 1.0, 180.0, "joint angle at servo command +1 (-1 gives the negative)"
+    )
     servo_kp: float = _p(0.3, "", 0.001, 100.0, "PyBullet position gain of the servo loop")
     servo_kd: float = _p(1.0, "", 0.0, 100.0, "PyBullet velocity gain of the servo loop")
     servo_torque_max_nm: float = _p(3.0, "N m", 0.01, 100.0, "servo stall torque")
     servo_rate_max_dps: float = _p(180.0, "deg/s", 1.0, 3600.0, "servo slew rate limit")
-    channel: int = _p(4, "", 4, 15, "HIL_ACTUATOR_CONTROLS index (0-based) that drives the servo, in [-1, 1]")
-    offboard_actuator_index: int = _p(1, "", 1, 6, "MAV_CMD_DO_SET_ACTUATOR param index (Offboard Actuator Set N)")
-    ardupilot_servo: int = _p(5, "", 5, 16, "ArduPilot SERVOn output (1-based) for MAV_CMD_DO_SET_SERVO")
+    channel: int = _p(
+        4, "", 4, 15, "HIL_ACTUATOR_CONTROLS index (0-based) that drives the servo, in [-1, 1]"
+    )
+    offboard_actuator_index: int = _p(
+        1, "", 1, 6, "MAV_CMD_DO_SET_ACTUATOR param index (Offboard Actuator Set N)"
+    )
+    ardupilot_servo: int = _p(
+        5, "", 5, 16, "ArduPilot SERVOn output (1-based) for MAV_CMD_DO_SET_SERVO"
+    )
 
     @property
     def total_reach_m(self) -> float:
@@ -162,7 +193,9 @@ class ArmConfig:
 class SurfaceConfig:
     """The work surface: the world (X, Y) plane rotated about +X by beta (paper Sec. II-A)."""
 
-    beta_deg: float = _p(-60.0, "deg", -90.0, 90.0, "surface angle beta (positive anticlockwise about +X)")
+    beta_deg: float = _p(
+        -60.0, "deg", -90.0, 90.0, "surface angle beta (positive anticlockwise about +X)"
+    )
     contact_point_m: tuple[float, float, float] | None = _p(
         None,
         "m",
@@ -173,11 +206,20 @@ class SurfaceConfig:
         optional=True,
     )
     origin_point_m: tuple[float, float, float] = _p(
-        [0.0, 0.0, 1.2], "m", -100.0, 100.0, "where the default contact point is measured from", length=3
+        [0.0, 0.0, 1.2],
+        "m",
+        -100.0,
+        100.0,
+        "where the default contact point is measured from",
+        length=3,
     )
-    distance_m: float = _p(0.9, "m", 0.3, 20.0, "distance from origin_point_m to the surface, along its normal")
+    distance_m: float = _p(
+        0.9, "m", 0.3, 20.0, "distance from origin_point_m to the surface, along its normal"
+    )
     size_m: float = _p(3.0, "m", 0.2, 50.0, "edge of the square surface plate")
-    thickness_m: float = _p(0.05, "m", 0.001, 1.0, "plate thickness (the contact face is the lower one)")
+    thickness_m: float = _p(
+        0.05, "m", 0.001, 1.0, "plate thickness (the contact face is the lower one)"
+    )
     friction: float = _p(0.5, "", 0.0, 2.0, "Coulomb friction coefficient mu (0 allowed)")
     restitution: float = _p(0.0, "", 0.0, 1.0, "coefficient of restitution")
 
@@ -197,7 +239,11 @@ class SurfaceConfig:
             return self.contact_point_m
         n = self.normal_w
         o = self.origin_point_m
-        return (o[0] + self.distance_m * n[0], o[1] + self.distance_m * n[1], o[2] + self.distance_m * n[2])
+        return (
+            o[0] + self.distance_m * n[0],
+            o[1] + self.distance_m * n[1],
+            o[2] + self.distance_m * n[2],
+        )
 
 
 @dataclass(frozen=True)
@@ -207,14 +253,21 @@ class WorldConfig:
     home_lon_deg: float = _p(8.545594, "deg", -180.0, 180.0, "longitude of the world origin")
     home_alt_m: float = _p(488.0, "m", -500.0, 9000.0, "AMSL altitude of the world origin")
     mag_field_ned_gauss: tuple[float, float, float] = _p(
-        [0.21523, 0.00771, 0.42741], "gauss", -1.0, 1.0, "Earth magnetic field in NED at home", length=3
+        [0.21523, 0.00771, 0.42741],
+        "gauss",
+        -1.0,
+        1.0,
+        "Earth magnetic field in NED at home",
+        length=3,
     )
     ground: bool = _p(True, "", desc="a ground plane at z = 0")
 
 
 @dataclass(frozen=True)
 class PhysicsConfig:
-    rate_hz: float = _p(1000.0, "Hz", 100.0, 10000.0, "physics step rate; a multiple of sensors.imu_rate_hz")
+    rate_hz: float = _p(
+        1000.0, "Hz", 100.0, 10000.0, "physics step rate; a multiple of sensors.imu_rate_hz"
+    )
     gui: bool = _p(False, "", desc="PyBullet GUI instead of DIRECT")
     solver_iterations: int = _p(50, "", 1, 1000, "PyBullet solver iterations")
 
@@ -223,7 +276,9 @@ class PhysicsConfig:
 class SensorsConfig:
     """Sensor rates and noise (PROTOCOLS.md section 1, PX4 gazebo-classic defaults)."""
 
-    imu_rate_hz: float = _p(250.0, "Hz", 50.0, 2000.0, "HIL_SENSOR rate (accel + gyro); one lockstep tick")
+    imu_rate_hz: float = _p(
+        250.0, "Hz", 50.0, 2000.0, "HIL_SENSOR rate (accel + gyro); one lockstep tick"
+    )
     mag_rate_hz: float = _p(100.0, "Hz", 1.0, 1000.0, "magnetometer rate")
     baro_rate_hz: float = _p(50.0, "Hz", 1.0, 1000.0, "barometer rate")
     gps_rate_hz: float = _p(10.0, "Hz", 5.0, 10.0, "HIL_GPS rate")
@@ -231,13 +286,27 @@ class SensorsConfig:
     joint_rate_hz: float = _p(50.0, "Hz", 0.0, 1000.0, "arm joint angle report rate (0 = off)")
     noise: bool = _p(True, "", desc="white noise on every sensor")
     bias: bool = _p(True, "", desc="turn-on bias and bias random walk on the IMU")
-    gyro_noise_density: float = _p(1.8665e-4, "rad/s/sqrt(Hz)", 0.0, 1.0, "gyro white noise density")
-    gyro_bias_random_walk: float = _p(3.8785e-5, "rad/s^2/sqrt(Hz)", 0.0, 1.0, "gyro bias random walk")
-    gyro_turn_on_bias_max: float = _p(8.7e-3, "rad/s", 0.0, 1.0, "gyro turn-on bias bound (uniform)")
-    accel_noise_density: float = _p(1.86e-3, "m/s^2/sqrt(Hz)", 0.0, 10.0, "accelerometer white noise density")
-    accel_bias_random_walk: float = _p(6.0e-3, "m/s^3/sqrt(Hz)", 0.0, 10.0, "accelerometer bias random walk")
-    accel_turn_on_bias_max: float = _p(0.196, "m/s^2", 0.0, 10.0, "accelerometer turn-on bias bound (uniform)")
-    mag_noise_density: float = _p(4.0e-4, "gauss/sqrt(Hz)", 0.0, 1.0, "magnetometer white noise density")
+    gyro_noise_density: float = _p(
+        1.8665e-4, "rad/s/sqrt(Hz)", 0.0, 1.0, "gyro white noise density"
+    )
+    gyro_bias_random_walk: float = _p(
+        3.8785e-5, "rad/s^2/sqrt(Hz)", 0.0, 1.0, "gyro bias random walk"
+    )
+    gyro_turn_on_bias_max: float = _p(
+        8.7e-3, "rad/s", 0.0, 1.0, "gyro turn-on bias bound (uniform)"
+    )
+    accel_noise_density: float = _p(
+        1.86e-3, "m/s^2/sqrt(Hz)", 0.0, 10.0, "accelerometer white noise density"
+    )
+    accel_bias_random_walk: float = _p(
+        6.0e-3, "m/s^3/sqrt(Hz)", 0.0, 10.0, "accelerometer bias random walk"
+    )
+    accel_turn_on_bias_max: float = _p(
+        0.196, "m/s^2", 0.0, 10.0, "accelerometer turn-on bias bound (uniform)"
+    )
+    mag_noise_density: float = _p(
+        4.0e-4, "gauss/sqrt(Hz)", 0.0, 1.0, "magnetometer white noise density"
+    )
     baro_noise_pa: float = _p(1.0, "Pa", 0.0, 1000.0, "barometer RMS noise")
     gps_pos_noise_h_m: float = _p(0.2, "m", 0.0, 100.0, "GPS horizontal position noise (1 sigma)")
     gps_pos_noise_v_m: float = _p(0.4, "m", 0.0, 100.0, "GPS vertical position noise (1 sigma)")
@@ -262,40 +331,71 @@ class AutopilotConfig:
     )
     rate_max_dps: float = _p(360.0, "deg/s", 10.0, 3600.0, "body rate limit")
     tilt_max_deg: float = _p(45.0, "deg", 5.0, 89.0, "tilt limit of position / velocity control")
-    pos_kp: tuple[float, float, float] = _p([1.5, 1.5, 2.0], "1/s", 0.0, 50.0, "position P gain (N, E, D)", length=3)
-    vel_kp: tuple[float, float, float] = _p([3.0, 3.0, 5.0], "1/s", 0.0, 100.0, "velocity P gain", length=3)
-    vel_ki: tuple[float, float, float] = _p([0.5, 0.5, 1.0], "1/s^2", 0.0, 100.0, "velocity I gain", length=3)
-    hover_thrust: float = _p(0.0, "", 0.0, 1.0, "normalized hover thrust; 0 = computed from the vehicle")
-    offboard_loss_timeout_s: float = _p(0.5, "s", 0.05, 30.0, "COM_OF_LOSS_T: setpoint stream loss timeout")
-    offboard_loss_action: str = _p("land", "", desc="failsafe after offboard loss", choices=("hold", "land"))
+    pos_kp: tuple[float, float, float] = _p(
+        [1.5, 1.5, 2.0], "1/s", 0.0, 50.0, "position P gain (N, E, D)", length=3
+    )
+    vel_kp: tuple[float, float, float] = _p(
+        [3.0, 3.0, 5.0], "1/s", 0.0, 100.0, "velocity P gain", length=3
+    )
+    vel_ki: tuple[float, float, float] = _p(
+        [0.5, 0.5, 1.0], "1/s^2", 0.0, 100.0, "velocity I gain", length=3
+    )
+    hover_thrust: float = _p(
+        0.0, "", 0.0, 1.0, "normalized hover thrust; 0 = computed from the vehicle"
+    )
+    offboard_loss_timeout_s: float = _p(
+        0.5, "s", 0.05, 30.0, "COM_OF_LOSS_T: setpoint stream loss timeout"
+    )
+    offboard_loss_action: str = _p(
+        "land", "", desc="failsafe after offboard loss", choices=("hold", "land")
+    )
     land_speed_m_s: float = _p(0.7, "m/s", 0.05, 5.0, "descent speed in LAND")
     auto_disarm_s: float = _p(2.0, "s", 0.0, 60.0, "disarm after this long landed (0 = off)")
-    estimator_att_gain: float = _p(0.5, "1/s", 0.0, 50.0, "complementary attitude filter gain on accel/mag")
+    estimator_att_gain: float = _p(
+        0.5, "1/s", 0.0, 50.0, "complementary attitude filter gain on accel/mag"
+    )
     estimator_pos_gain: tuple[float, float, float] = _p(
-        [2.0, 1.0, 0.3], "", 0.0, 100.0, "position/velocity/accel-bias fusion gains (GPS or mocap)", length=3
+        [2.0, 1.0, 0.3],
+        "",
+        0.0,
+        100.0,
+        "position/velocity/accel-bias fusion gains (GPS or mocap)",
+        length=3,
     )
-    control_rate_hz: float = _p(250.0, "Hz", 50.0, 2000.0, "attitude/rate loop rate (one per HIL_SENSOR)")
+    control_rate_hz: float = _p(
+        250.0, "Hz", 50.0, 2000.0, "attitude/rate loop rate (one per HIL_SENSOR)"
+    )
     companion_lockstep: bool = _p(
-        False, "", desc="hold each control period until the companion answered (set by the launcher)"
+        False,
+        "",
+        desc="hold each control period until the companion answered (set by the launcher)",
     )
-    companion_timeout_s: float = _p(2.0, "s", 0.01, 60.0, "wall-clock wait for the companion before going on")
+    companion_timeout_s: float = _p(
+        2.0, "s", 0.01, 60.0, "wall-clock wait for the companion before going on"
+    )
 
 
 @dataclass(frozen=True)
 class ObserverConfig:
     """External wrench observer (PHYSICS.md "Interaction force estimation")."""
 
-    kind: str = _p("kalman", "", desc="observer feeding the force loop", choices=("kalman", "hybrid"))
+    kind: str = _p(
+        "kalman", "", desc="observer feeding the force loop", choices=("kalman", "hybrid")
+    )
     force_gain: float = _p(8.0, "rad/s", 0.1, 200.0, "hybrid observer force bandwidth K_F")
     torque_gain: float = _p(8.0, "rad/s", 0.1, 200.0, "hybrid observer torque bandwidth K_T")
     q_force: float = _p(4.0, "N^2/s", 1e-6, 1e4, "Kalman process noise of the force random walk")
-    q_torque: float = _p(0.04, "(N m)^2/s", 1e-8, 1e4, "Kalman process noise of the torque random walk")
+    q_torque: float = _p(
+        0.04, "(N m)^2/s", 1e-8, 1e4, "Kalman process noise of the torque random walk"
+    )
     q_velocity: float = _p(1e-4, "(m/s)^2/s", 1e-10, 1e2, "Kalman process noise on velocity")
     q_rate: float = _p(1e-4, "(rad/s)^2/s", 1e-10, 1e2, "Kalman process noise on angular rate")
     r_accel: float = _p(4e-4, "(m/s^2)^2", 1e-10, 1e2, "accelerometer measurement variance")
     r_velocity: float = _p(2.5e-3, "(m/s)^2", 1e-10, 1e2, "velocity measurement variance")
     r_gyro: float = _p(1e-6, "(rad/s)^2", 1e-12, 1e2, "gyro measurement variance")
-    calibration_s: float = _p(2.0, "s", 0.0, 30.0, "hover calibration that removes the constant bias")
+    calibration_s: float = _p(
+        2.0, "s", 0.0, 30.0, "hover calibration that removes the constant bias"
+    )
 
 
 @dataclass(frozen=True)
@@ -306,30 +406,46 @@ class CompanionConfig:
     z_kp: float = _p(6.0, "N/m", 0.0, 100.0, "altitude P gain k_p (force per metre)")
     z_kd: float = _p(4.0, "N s/m", 0.0, 100.0, "altitude D gain k_d")
     z_ki: float = _p(1.0, "N/(m s)", 0.0, 100.0, "altitude I gain (free flight only)")
-    xy_kp: float = _p(2.0, "1/s^2", 0.0, 50.0, "horizontal position gain (tilt per metre, free flight)")
+    xy_kp: float = _p(
+        2.0, "1/s^2", 0.0, 50.0, "horizontal position gain (tilt per metre, free flight)"
+    )
     xy_kd: float = _p(2.5, "1/s", 0.0, 50.0, "horizontal velocity gain (free flight)")
     force_kp: float = _p(0.5, "", 0.0, 20.0, "force loop K_pf")
     force_kd: float = _p(0.02, "s", 0.0, 5.0, "force loop K_df")
     force_ki: float = _p(1.5, "1/s", 0.0, 50.0, "force loop K_if")
     force_i_limit_n: float = _p(2.0, "N", 0.0, 50.0, "anti-windup bound on the force integral term")
-    contact_threshold_n: float = _p(0.3, "N", 0.01, 20.0, "estimated force that switches to the interaction controller")
-    tilt_max_deg: float = _p(35.0, "deg", 5.0, 80.0, "tilt limit of the companion's free-flight control")
+    contact_threshold_n: float = _p(
+        0.3, "N", 0.01, 20.0, "estimated force that switches to the interaction controller"
+    )
+    tilt_max_deg: float = _p(
+        35.0, "deg", 5.0, 80.0, "tilt limit of the companion's free-flight control"
+    )
     observer: ObserverConfig = field(default_factory=ObserverConfig)
 
 
 @dataclass(frozen=True)
 class MissionConfig:
-    roll_deg: float | None = _p(None, "deg", -89.0, 89.0, "desired roll phi_d (sign of beta)", optional=True)
+    roll_deg: float | None = _p(
+        None, "deg", -89.0, 89.0, "desired roll phi_d (sign of beta)", optional=True
+    )
     force_n: float | None = _p(None, "N", 0.0, 100.0, "desired contact force f_E^d", optional=True)
     takeoff_alt_m: float = _p(1.0, "m", 0.2, 50.0, "take-off height")
-    approach_standoff_m: float = _p(0.3, "m", 0.05, 5.0, "approach start, this far from contact along the normal")
+    approach_standoff_m: float = _p(
+        0.3, "m", 0.05, 5.0, "approach start, this far from contact along the normal"
+    )
     approach_speed_m_s: float = _p(0.15, "m/s", 0.01, 2.0, "approach speed along the normal")
     hold_s: float = _p(6.0, "s", 0.5, 600.0, "interaction hold time")
     retreat_m: float = _p(0.4, "m", 0.05, 5.0, "retreat distance along the normal")
     force_limit_n: float = _p(15.0, "N", 0.1, 100.0, "abort above this estimated force")
-    contact_timeout_s: float = _p(12.0, "s", 1.0, 600.0, "abort when no contact within this approach time")
-    setpoint_lead_s: float = _p(1.0, "s", 0.5, 10.0, "setpoints stream this long before the mode switch")
-    max_thrust_fraction: float = _p(0.9, "", 0.1, 1.0, "refuse a pose needing more of the maximum thrust")
+    contact_timeout_s: float = _p(
+        12.0, "s", 1.0, 600.0, "abort when no contact within this approach time"
+    )
+    setpoint_lead_s: float = _p(
+        1.0, "s", 0.5, 10.0, "setpoints stream this long before the mode switch"
+    )
+    max_thrust_fraction: float = _p(
+        0.9, "", 0.1, 1.0, "refuse a pose needing more of the maximum thrust"
+    )
 
 
 @dataclass(frozen=True)
@@ -340,7 +456,9 @@ class RunConfig:
     json_port: int = _p(9002, "", 1, 65535, "ArduPilot JSON UDP port (plant listens)")
     offboard_port: int = _p(14540, "", 1, 65535, "offboard UDP port (companion listens)")
     gcs_port: int = _p(14550, "", 1, 65535, "GCS UDP port")
-    lockstep_timeout_s: float = _p(2.0, "s", 0.01, 600.0, "wall-clock wait for an autopilot answer before the plant stops")
+    lockstep_timeout_s: float = _p(
+        2.0, "s", 0.01, 600.0, "wall-clock wait for an autopilot answer before the plant stops"
+    )
     speed: float = _p(1.0, "", 0.01, 1000.0, "real-time speed factor when paced")
     lockstep: bool = _p(True, "", desc="unpaced lockstep (as fast as the programs allow)")
     record: bool = _p(True, "", desc="write a Rerun recording")
@@ -350,7 +468,9 @@ class RunConfig:
 @dataclass(frozen=True)
 class Scenario:
     name: str = _p("default", "", desc="scenario name")
-    case: int | None = _p(None, "", 1, 6, "paper case number when this is one of Table I", optional=True)
+    case: int | None = _p(
+        None, "", 1, 6, "paper case number when this is one of Table I", optional=True
+    )
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     arm: ArmConfig = field(default_factory=ArmConfig)
     surface: SurfaceConfig = field(default_factory=SurfaceConfig)
@@ -435,7 +555,9 @@ def _check_value(key: str, value: Any, f: dataclasses.Field[Any]) -> Any:
     length = meta.get("length")
     if length is not None:
         if not isinstance(value, list | tuple) or len(value) != length:
-            raise ScenarioError(key, value, f"expected a list of {length} values, each in {_range_text(meta)}")
+            raise ScenarioError(
+                key, value, f"expected a list of {length} values, each in {_range_text(meta)}"
+            )
         tname = str(f.type)
         if "bool" in tname:
             for i, v in enumerate(value):
@@ -452,7 +574,9 @@ def _build(cls: type[T], data: Mapping[str, Any], prefix: str) -> T:
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     for key in data:
         if key not in fields:
-            raise ScenarioError(f"{prefix}{key}", data[key], f"unknown key; valid keys: {', '.join(fields)}")
+            raise ScenarioError(
+                f"{prefix}{key}", data[key], f"unknown key; valid keys: {', '.join(fields)}"
+            )
     kwargs: dict[str, Any] = {}
     for name, f in fields.items():
         if name not in data:
@@ -506,9 +630,15 @@ def _validate(s: Scenario) -> Scenario:
             f"must divide sensors.imu_rate_hz = {s.sensors.imu_rate_hz} (one setpoint every N ticks)",
         )
     if s.arm.cog_m > s.arm.length_m:
-        raise ScenarioError("arm.cog_m", s.arm.cog_m, f"must not exceed arm.length_m = {s.arm.length_m}")
+        raise ScenarioError(
+            "arm.cog_m", s.arm.cog_m, f"must not exceed arm.length_m = {s.arm.length_m}"
+        )
     if s.mission.roll_deg is not None and s.mission.force_n is not None:
-        raise ScenarioError("mission.force_n", s.mission.force_n, "give mission.roll_deg or mission.force_n, not both")
+        raise ScenarioError(
+            "mission.force_n",
+            s.mission.force_n,
+            "give mission.roll_deg or mission.force_n, not both",
+        )
     return s
 
 
@@ -566,7 +696,9 @@ def _merge(a: dict[str, Any], b: Mapping[str, Any]) -> dict[str, Any]:
 def _named_dict(name: str) -> dict[str, Any]:
     res = resources.files("firmware_interface") / "scenarios" / f"{name}.toml"
     if not res.is_file():
-        raise ScenarioError("base", name, f"no such named scenario; known: {', '.join(named_scenarios())}")
+        raise ScenarioError(
+            "base", name, f"no such named scenario; known: {', '.join(named_scenarios())}"
+        )
     data = tomllib.loads(res.read_text())
     data.pop("base", None)
     return data
@@ -574,7 +706,9 @@ def _named_dict(name: str) -> dict[str, Any]:
 
 def named_scenarios() -> list[str]:
     folder = resources.files("firmware_interface") / "scenarios"
-    return sorted(p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml"))
+    return sorted(
+        p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml")
+    )
 
 
 def case_numbers() -> range:

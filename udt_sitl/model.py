@@ -213,7 +213,9 @@ def inverse(beta: ArrayLike, force: ArrayLike, g_t: float) -> tuple[Float, Float
     b, f = np.broadcast_arrays(np.asarray(beta, dtype=float), np.asarray(force, dtype=float))
     if np.any(~np.isfinite(f) | (f < 0.0)):
         bad = ~np.isfinite(f) | (f < 0.0)
-        raise InfeasiblePoseError(f"force f_E = {f[bad].flat[0] if f.ndim else f:.4g} N must be finite and >= 0")
+        raise InfeasiblePoseError(
+            f"force f_E = {f[bad].flat[0] if f.ndim else f:.4g} N must be finite and >= 0"
+        )
     zero = np.abs(b) < 1e-12
     if np.any(zero):
         raise BetaZeroError(

@@ -1,0 +1,182 @@
+"""The ``udt-sitl`` command line: the force model, the force-profile figure, and whole runs.
+
+    udt-sitl model --table [--json]
+    udt-sitl model --beta-deg B (--force-n F | --roll-deg P) [--json]
+    udt-sitl profiles --out FILE.png
+    udt-sitl run (--case N | --scenario FILE) [...]          (see ``udt-sitl run --help``)
+    udt-sitl demo                                              (what ``make demo`` runs)
+
+Exit status 2 with one line on stderr for a request the model refuses or a bad scenario value.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+from firmware_interface.scenario import ScenarioError, load_case
+from udt_sitl import model
+
+TABLE_KEYS = ("case", "beta_deg", "roll_deg", "alpha_deg", "force_n", "thrust_n")
+
+
+def table_rows() -> list[dict[str, Any]]:
+    """Table I of the paper recomputed from the six case scenarios."""
+    rows = []
+    for n in range(1, 7):
+        s = load_case(n)
+        roll = s.mission.roll_deg
+        assert roll is not None  # the six cases are specified by roll
+        pose = model.pose_for_roll(
+            math.radians(s.surface.beta_deg),
+            math.radians(roll),
+            s.mass_total_kg * s.world.gravity_m_s2,
+            s.vehicle.thrust_max_n,
+        )
+        d = pose.as_dict_deg()
+        rows.append(
+            {
+                "case": n,
+                "beta_deg": round(d["beta_deg"], 9),
+                "roll_deg": round(d["roll_deg"], 9),
+                "alpha_deg": round(d["alpha_deg"], 9),
+                "force_n": d["force_n"],
+                "thrust_n": d["thrust_n"],
+            }
+        )
+    return rows
+
+
+def _print_table(rows: list[dict[str, Any]]) -> None:
+    print(
+        f"{'case':>4} {'beta (deg)':>10} {'phi_d (deg)':>11} {'alpha_d (deg)':>13} {'f_E^d (N)':>10} {'T_sum^d (N)':>11}"
+    )
+    for r in rows:
+        print(
+            f"{r['case']:>4} {r['beta_deg']:>10.0f} {r['roll_deg']:>11.0f} {r['alpha_deg']:>13.0f} "
+            f"{r['force_n']:>10.4f} {r['thrust_n']:>11.4f}"
+        )
+
+
+def cmd_model(args: argparse.Namespace) -> int:
+    if args.table:
+        rows = table_rows()
+        if args.json:
+            print(json.dumps(rows))
+        else:
+            _print_table(rows)
+        return 0
+    if args.beta_deg is None or (args.force_n is None) == (args.roll_deg is None):
+        print(
+            "udt-sitl model: give --table, or --beta-deg with one of --force-n / --roll-deg",
+            file=sys.stderr,
+        )
+        return 2
+    s = load_case(3)
+    g_t = s.mass_total_kg * s.world.gravity_m_s2
+    t_max = s.vehicle.thrust_max_n
+    beta = math.radians(args.beta_deg)
+    if args.force_n is not None:
+        pose = model.pose_for_force(beta, args.force_n, g_t, t_max)
+    else:
+        pose = model.pose_for_roll(beta, math.radians(args.roll_deg), g_t, t_max)
+    d = pose.as_dict_deg()
+    out = {
+        "beta_deg": d["beta_deg"],
+        "roll_deg": d["roll_deg"],
+        "alpha_deg": d["alpha_deg"],
+        "force_n": d["force_n"],
+        "thrust_n": d["thrust_n"],
+        "force_z_n": d["force_z_n"],
+        "singularity_margin_deg": d["singularity_margin_deg"],
+        "dforce_droll_n_per_deg": d["dforce_droll_n_per_deg"],
+    }
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for k, v in out.items():
+            print(f"{k:>24} {v:.4f}")
+    return 0
+
+
+def cmd_profiles(args: argparse.Namespace) -> int:
+    from udt_sitl.profiles import draw_profiles
+
+    s = load_case(3)
+    draw_profiles(args.out, s.mass_total_kg * s.world.gravity_m_s2, s.vehicle.thrust_max_n)
+    print(f"udt-sitl: wrote {args.out}")
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from udt_sitl.launcher import run_from_args
+
+    return run_from_args(args)
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    try:
+        from udt_sitl.launcher import demo
+    except ImportError:
+        demo = None
+    if demo is None:
+        _print_table(table_rows())
+        return 0
+    return demo(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="udt-sitl", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+
+    m = sub.add_parser("model", help="the static-equilibrium force model (paper Sec. III)")
+    m.add_argument(
+        "--table", action="store_true", help="print the paper's Table I for the six cases"
+    )
+    m.add_argument("--beta-deg", type=float, help="surface angle beta (deg), sign kept (k_s)")
+    g = m.add_mutually_exclusive_group()
+    g.add_argument(
+        "--force-n", type=float, help="desired contact force f_E^d (N): gives roll and joint angle"
+    )
+    g.add_argument(
+        "--roll-deg", type=float, help="roll phi (deg): gives the force (forward direction)"
+    )
+    m.add_argument("--json", action="store_true", help="JSON instead of text")
+    m.set_defaults(func=cmd_model)
+
+    pr = sub.add_parser("profiles", help="draw the paper's force-profile figure")
+    pr.add_argument("--out", required=True, help="output PNG file")
+    pr.set_defaults(func=cmd_profiles)
+
+    try:
+        from udt_sitl.launcher import add_run_arguments
+    except ImportError:
+        add_run_arguments = None
+    if add_run_arguments is not None:
+        r = sub.add_parser("run", help="plant + autopilot + companion on loopback for one scenario")
+        add_run_arguments(r)
+        r.set_defaults(func=cmd_run)
+
+    d = sub.add_parser("demo", help="the main job (make demo)")
+    d.add_argument("--out", default="runs/demo", help="run folder")
+    d.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except (model.ModelError, ScenarioError) as exc:
+        print(f"udt-sitl: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
