@@ -1,0 +1,305 @@
+"""Wrench observers on synthetic signals (PHYSICS.md "Interaction force estimation").
+
+Signals are generated with the observers' own body-mass model (m_B a_imu = T e3 + R^T F) so
+the tests isolate the estimator; the static-equilibrium test instead feeds the accelerometer a
+real vehicle would read at rest in contact, which checks D and the E-frame transform against
+the paper's force model.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from firmware_interface.frames import quat_w_b_to_ned_frd, rot_to_quat
+from firmware_interface.scenario import load_case
+from udt_sitl import model
+from udt_sitl.observer import (
+    HybridWrenchObserver,
+    KalmanWrenchObserver,
+    ObserverDivergedError,
+    accel_force_w,
+    arm_gravity_wrench,
+    force_in_e,
+    kalman_predict,
+    kalman_update,
+    rot_x,
+    rotational_input,
+    rotational_measurement,
+    rotational_model,
+    translational_input,
+    translational_measurement,
+    translational_model,
+)
+
+FLIP = np.array([1.0, -1.0, -1.0])
+SC = load_case(3)
+M_B = SC.vehicle.mass_body_kg
+M_E = SC.arm.mass_kg
+G = SC.world.gravity_m_s2
+DT = 0.02  # the companion's control period (50 Hz), one HIGHRES_IMU per step
+IMU_RATE = SC.sensors.imu_rate_hz
+# PROTOCOLS.md sec. 1 noise densities, sampled at the IMU rate (sigma = density * sqrt(rate)).
+SIG_ACC = SC.sensors.accel_noise_density * math.sqrt(IMU_RATE)
+SIG_GYR = SC.sensors.gyro_noise_density * math.sqrt(IMU_RATE)
+SIG_VEL = SC.sensors.gps_vel_noise_m_s
+
+
+def synth(
+    n: int,
+    force_w_of_k,
+    rng: np.random.Generator,
+    R_W_B: np.ndarray,
+    thrust_n: float,
+    noise: bool = True,
+    accel_bias_b: np.ndarray | None = None,
+    torque_b_of_k=None,
+):
+    """Yield (t_us, accel_frd, gyro_frd, vel_ned, q_ned_frd) of the body-mass model."""
+    v = np.zeros(3)
+    w = np.zeros(3)
+    J = np.asarray(SC.vehicle.inertia_kgm2)
+    q = quat_w_b_to_ned_frd(rot_to_quat(R_W_B))
+    bias = np.zeros(3) if accel_bias_b is None else accel_bias_b
+    for k in range(n):
+        F = force_w_of_k(k)
+        tau = np.zeros(3) if torque_b_of_k is None else torque_b_of_k(k)
+        a_b = (thrust_n * np.array([0, 0, 1.0]) + R_W_B.T @ F) / M_B + bias
+        if noise:
+            a_b = a_b + rng.normal(0.0, SIG_ACC, 3)
+        gyr = w + (rng.normal(0.0, SIG_GYR, 3) if noise else 0.0)
+        vel = v + (rng.normal(0.0, SIG_VEL, 3) if noise else 0.0)
+        yield k * 20_000, a_b * FLIP, gyr * FLIP, vel * FLIP, q
+        acc_w = (thrust_n * R_W_B[:, 2] + F) / M_B - G * np.array([0, 0, 1.0])
+        v = v + DT * acc_w
+        w = w + DT * (tau - np.cross(w, J * w)) / J
+
+
+def hover_thrust() -> float:
+    # Thrust that holds the body-mass model still against its own weight with D present.
+    return M_B * G + M_E * G
+
+
+def test_kalman_step_settles_and_rises_fast() -> None:
+    # Fixture: level hover, the arm at alpha = -50 deg, a 2 N pushing force appearing at 1 s.
+    rng = np.random.default_rng(7)
+    alpha = math.radians(-50.0)
+    R = np.eye(3)
+    n_e = R @ rot_x(alpha) @ np.array([0.0, 0.0, 1.0])
+    D, _ = arm_gravity_wrench(R, alpha, M_E, SC.arm.cog_m, SC.arm.joint_offset_m, G)
+    k_step = 50
+
+    def F(k: int) -> np.ndarray:
+        return D + (-2.0 * n_e if k >= k_step else 0.0)
+
+    obs = KalmanWrenchObserver(SC)
+    f = []
+    for t, a, g, v, q in synth(200, F, rng, R, hover_thrust()):
+        f.append(obs.update(t, a, g, v, q, thrust_n=hover_thrust(), joint_rad=alpha).f_e_n)
+    f = np.array(f)
+    # Before contact the estimate is the IMU noise on m_B a (sigma ~ 0.02 N): no false contact
+    # at the 0.3 N threshold.
+    assert np.max(np.abs(f[5:k_step])) < 0.1
+    # 63 % of the step within 0.3 s (brief / issue 5).
+    rise = np.argmax(f[k_step:] >= 0.63 * 2.0) * DT
+    assert f[k_step:].max() >= 1.26 and rise <= 0.3
+    # Settled: the mean of the last 2 s within 0.02 N of 2 N (issue 5), the spread is the
+    # accelerometer noise through m_B (about 0.02 N 1-sigma), well below the 0.1 N RMS goal.
+    tail = f[-100:]
+    assert abs(tail.mean() - 2.0) <= 0.02
+    assert tail.std() < 0.05
+
+
+def test_calibration_removes_body_bias() -> None:
+    # An accelerometer bias (0.15 m/s^2, within the 0.196 turn-on bound) and a 3 % thrust-curve
+    # error would show as a ~0.3 N force; the hover calibration removes them.
+    rng = np.random.default_rng(3)
+    alpha = math.radians(-50.0)
+    R = rot_x(math.radians(-4.0))
+    n_e = R @ rot_x(alpha) @ np.array([0.0, 0.0, 1.0])
+    D, _ = arm_gravity_wrench(R, alpha, M_E, SC.arm.cog_m, SC.arm.joint_offset_m, G)
+    bias = np.array([0.05, -0.15, 0.1])
+    k_step = 200
+
+    def F(k: int) -> np.ndarray:
+        return D + (-2.0 * n_e if k >= k_step else 0.0)
+
+    obs = KalmanWrenchObserver(SC)
+    hyb = HybridWrenchObserver(SC)
+    fk, fh = [], []
+    T_true = hover_thrust()
+    for t, a, g, v, q in synth(400, F, rng, R, T_true, accel_bias_b=bias):
+        if t == 1_000_000:
+            obs.start_calibration(t)
+            hyb.start_calibration(t)
+        fk.append(obs.update(t, a, g, v, q, thrust_n=1.03 * T_true, joint_rad=alpha).f_e_n)
+        fh.append(hyb.update(t, a, g, v, q, thrust_n=1.03 * T_true, joint_rad=alpha).f_e_n)
+    assert obs.calibrated and hyb.calibrated
+    fk_a, fh_a = np.array(fk), np.array(fh)
+    # Without calibration the bias would be > 0.1 N: check it was really there.
+    assert abs(np.mean(fk_a[20:45])) > 0.1
+    # After calibration, hover reads 0 and contact reads 2 N (same 0.02 N settle bound, plus the
+    # calibration's own averaging error sigma/sqrt(100) ~ 0.002 N).
+    assert abs(np.mean(fk_a[160:200])) < 0.02
+    assert abs(np.mean(fk_a[-100:]) - 2.0) <= 0.02
+    # Both forms agree in steady state (same inputs, both unbiased).
+    assert abs(np.mean(fh_a[-100:]) - np.mean(fk_a[-100:])) < 0.02
+
+
+def test_hybrid_force_is_first_order_lag() -> None:
+    # Noise-free: F_k = f (1 - exp(-K t_k)) exactly (ZOH discretisation of dF/dt = K (f - F)).
+    rng = np.random.default_rng(0)
+    R = rot_x(math.radians(10.0))
+    D, _ = arm_gravity_wrench(R, 0.0, M_E, SC.arm.cog_m, SC.arm.joint_offset_m, G)
+    step = np.array([0.3, -1.0, 1.5])
+
+    def F(k: int) -> np.ndarray:
+        return D + (step if k >= 1 else 0.0)
+
+    obs = HybridWrenchObserver(SC)
+    K = SC.companion.observer.force_gain
+    out = []
+    for t, a, g, v, q in synth(60, F, rng, R, hover_thrust(), noise=False):
+        out.append(obs.update(t, a, g, v, q, thrust_n=hover_thrust()).force_w)
+    # The step is seen from sample 1 on; the lag starts from F = 0 at sample 0.
+    k = np.arange(60)
+    expected = np.outer(np.where(k >= 1, 1.0 - np.exp(-K * DT * (k - 1) - K * DT), 0.0), step)
+    # Float round-off only: the lag is computed in closed form per step.
+    assert_allclose(np.array(out), expected, atol=1e-9)
+    # Bandwidth K: 63 % of the step reached at t = 1/K after the step.
+    k63 = 1 + int(np.ceil(1.0 / (K * DT))) - 1
+    assert np.all(np.abs(out[k63]) >= 0.63 * np.abs(step) - 1e-9)
+
+
+def test_hybrid_torque_follows_momentum_lag() -> None:
+    rng = np.random.default_rng(0)
+    R = np.eye(3)
+    # About one principal axis, so the gyroscopic term omega x J omega stays exactly zero.
+    tau = np.array([0.02, 0.0, 0.0])
+    obs = HybridWrenchObserver(SC)
+    out = []
+    for t, a, g, v, q in synth(
+        80, lambda k: np.zeros(3), rng, R, M_B * G, noise=False, torque_b_of_k=lambda k: tau
+    ):
+        out.append(obs.update(t, a, g, v, q, thrust_n=M_B * G).torque_b)
+    K = SC.companion.observer.torque_gain
+    # The D torque of the arm at alpha = 0 is zero (link straight up); the estimate is
+    # tau (1 - (1 - K dt)^k) for the forward-Euler momentum integral, i.e. a first-order lag
+    # with bandwidth K up to the discretisation (K dt = 0.16).
+    k = np.arange(80)
+    expected = np.outer(1.0 - (1.0 - K * DT) ** k, tau)
+    # Float round-off only (the generator and the observer integrate the same Euler step).
+    assert_allclose(np.array(out), expected, atol=1e-12)
+    assert_allclose(out[-1], tau, rtol=1e-5)
+
+
+def test_pure_and_class_kalman_agree() -> None:
+    # The filterpy class and the pure functions run the same numbers: agree to 1e-12.
+    rng = np.random.default_rng(11)
+    R = rot_x(math.radians(-8.0))
+    T = hover_thrust()
+    ob = SC.companion.observer
+    J = np.asarray(SC.vehicle.inertia_kgm2)
+    obs = KalmanWrenchObserver(SC)
+    Ft, Bt, Qt = translational_model(DT, M_B, ob.q_velocity, ob.q_force)
+    Ht, Rt = translational_measurement(M_B, ob.r_accel, ob.r_velocity)
+    Fr, Br, Qr = rotational_model(DT, J, ob.q_rate, ob.q_torque)
+    Hr, Rr = rotational_measurement(ob.r_gyro)
+    xt = Pt = xr = Pr = None
+    ut = ur = np.zeros(3)
+    tau_rot = np.zeros(3)
+    for t, a, g, v, q in synth(100, lambda k: np.array([0.0, 1.0, -0.8]) * (k > 30), rng, R, T):
+        est = obs.update(t, a, g, v, q, thrust_n=T)
+        a_b, w_b, v_w = a * FLIP, g * FLIP, v * FLIP
+        z_f = accel_force_w(a_b, T, R, M_B)
+        if xt is None:
+            xt = np.concatenate([v_w, z_f])
+            Pt = np.diag([ob.r_velocity] * 3 + [M_B**2 * ob.r_accel] * 3)
+            xr = np.concatenate([w_b, np.zeros(3)])
+            Pr = np.diag([ob.r_gyro] * 3 + [1.0] * 3)
+        else:
+            xt, Pt = kalman_predict(xt, Pt, Ft, Qt, Bt, ut)
+            xt, Pt = kalman_update(xt, Pt, np.concatenate([z_f, v_w]), Ht, Rt)
+            xr, Pr = kalman_predict(xr, Pr, Fr, Qr, Br, ur)
+            xr, Pr = kalman_update(xr, Pr, w_b, Hr, Rr)
+        ut = translational_input(T, R, M_B, G)
+        ur = rotational_input(tau_rot, w_b, J)
+        assert_allclose(est.raw_force_w, xt[3:6], rtol=0, atol=1e-12)
+        assert_allclose(obs.kf_t.P, Pt, rtol=0, atol=1e-12)
+        assert_allclose(obs.kf_r.x[:, 0], xr, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("beta_deg", "roll_deg"),
+    [(-60.0, -10.0), (-30.0, -5.0), (-90.0, -20.0), (60.0, 10.0), (30.0, 12.0), (90.0, 15.0)],
+)
+def test_static_contact_reads_model_force(beta_deg: float, roll_deg: float) -> None:
+    # A vehicle at rest in contact in the paper's pose: the accelerometer reads R^T g e3, the
+    # rotors give the model's T_sum. The estimate (D removed, in E) must be the model's f_E,
+    # with both signs of beta / phi / alpha.
+    beta, phi = math.radians(beta_deg), math.radians(roll_deg)
+    pose = model.pose_for_roll(beta, phi, (M_B + M_E) * G)
+    alpha = float(pose.alpha)
+    R = rot_x(phi)
+    a_b = R.T @ np.array([0.0, 0.0, G])
+    q = quat_w_b_to_ned_frd(rot_to_quat(R))
+    for cls in (KalmanWrenchObserver, HybridWrenchObserver):
+        obs = cls(SC)
+        for k in range(200):
+            est = obs.update(
+                k * 20_000,
+                a_b * FLIP,
+                np.zeros(3),
+                np.zeros(3),
+                q,
+                thrust_n=float(pose.thrust_n),
+                joint_rad=alpha,
+            )
+        # Noise-free: only filter convergence error remains (1e-6 N is far below any use).
+        assert_allclose(est.f_e_n, float(pose.force_n), atol=1e-6)
+        # The pushing force is along Z_E only: no tangential component (Task 1, tool normal).
+        assert_allclose(est.force_e[:2], 0.0, atol=1e-6)
+        # In W the surface pushes the vehicle back along -n, n = R_x(beta) e3.
+        n = rot_x(beta) @ np.array([0.0, 0.0, 1.0])
+        assert_allclose(est.force_w, -float(pose.force_n) * n, atol=1e-6)
+
+
+@pytest.mark.parametrize("alpha_deg", [-75.0, -50.0, 0.0, 30.0, 70.0])
+@pytest.mark.parametrize("roll_deg", [-15.0, 0.0, 12.0])
+def test_arm_gravity_torque_is_paper_D(alpha_deg: float, roll_deg: float) -> None:
+    # D = [0, 0, -m_E g, -m_E g l_GE, 0, 0]: l_GE is the horizontal (y) lever of the link's
+    # centre of gravity from the body CoG, computed here by hand from the geometry.
+    a, p = math.radians(alpha_deg), math.radians(roll_deg)
+    jo, cg = SC.arm.joint_offset_m, SC.arm.cog_m
+    # Joint at R_x(phi) (jo e3); link CoG along R_x(phi + alpha) e3: y of R_x(t) e3 is -sin t.
+    l_ge = -jo * math.sin(p) - cg * math.sin(p + a)
+    R = rot_x(p)
+    f_w, t_b = arm_gravity_wrench(R, a, M_E, cg, jo, G)
+    assert_allclose(f_w, [0.0, 0.0, -M_E * G], atol=1e-15)
+    t_w = R @ t_b
+    assert_allclose(t_w, [-M_E * G * l_ge, 0.0, 0.0], atol=1e-12)
+
+
+def test_force_in_e_sign() -> None:
+    # Tool along Z_E pushing up into a ceiling: the ceiling pushes the vehicle down (-z),
+    # f_E = +3 N. With alpha = 90 deg Z_E is -y_W: a push along +y_W on the vehicle is f_E = 3.
+    assert_allclose(force_in_e(np.array([0, 0, -3.0]), np.eye(3), 0.0), [0, 0, 3.0], atol=1e-12)
+    assert_allclose(
+        force_in_e(np.array([0, 3.0, 0]), np.eye(3), math.pi / 2), [0, 0, 3.0], atol=1e-12
+    )
+
+
+def test_divergence_raises() -> None:
+    obs = KalmanWrenchObserver(SC)
+    with pytest.raises(ObserverDivergedError):
+        obs.update(
+            0,
+            np.array([0, 0, np.nan]),
+            np.zeros(3),
+            np.zeros(3),
+            np.array([1.0, 0, 0, 0]),
+            thrust_n=7.0,
+        )

@@ -1,0 +1,500 @@
+"""External wrench observers of the companion (PHYSICS.md "Interaction force estimation").
+
+Two observers with the same inputs (the autopilot's telemetry on the wire: HIGHRES_IMU specific
+force and gyro in FRD, LOCAL_POSITION_NED velocity, ATTITUDE_QUATERNION q_NED_FRD, the motor
+commands of ACTUATOR_OUTPUT_STATUS or the commanded collective thrust, and the joint angle):
+
+* ``KalmanWrenchObserver`` -- this project's Kalman form on ``filterpy.kalman.KalmanFilter``.
+  Two filters, one per subsystem:
+  translational, world frame W (NWU): x = [v_W (3), F_W (3)], m_B v' = T R e3 - m_B g e3 + F,
+  F a random walk; measured through the accelerometer (as z_a = m_B R a_imu_B - T R e3, the
+  force the specific force implies) and the autopilot's velocity;
+  rotational, body frame B (FLU): x = [omega_B (3), tau_B (3)],
+  J omega' = tau_rotors - omega x J omega + tau, tau a random walk; measured through the gyro.
+* ``HybridWrenchObserver`` -- Tomic, Ott, Haddadin (IEEE T-RO 33(6), 2017), the paper's
+  observer: force from acceleration, f_raw = R (m_B a_imu_B - T e3), dF/dt = K_F (f_raw - F);
+  torque from momentum (body frame form), L = J omega, e_L integrates (L x omega + tau_rotors +
+  tau_hat), tau_hat = K_T (L - e_L). The estimate is a first-order lag of the true wrench with
+  bandwidth K.
+
+Both come as pure step functions on arrays (``kalman_predict``, ``kalman_update``, the model
+builders, ``hybrid_step``) and a thin stateful class (the filterpy habit: two forms, one test
+that they agree to 1e-12).
+
+The mass in both models is the BODY mass m_B, so the estimated wrench contains the
+manipulator's gravity D = [0, 0, -m_E g, -m_E g l_GE, 0, 0] (paper eq. d; here the full 3-D
+form: force -m_E g e3 at the arm's centre of gravity r = R_B (joint_offset e3 + R_x(alpha) cog e3)).
+``contact_wrench`` subtracts it and removes the hover bias; ``force_in_e`` expresses the rest in
+the end-effector frame E, R_W_E = R_W_B R_x(alpha).
+
+Sign conventions (tested): ``force_w`` is the external force ON the vehicle (the surface pushing
+the tool: along -Z_E in contact). ``force_e`` is the force the tool exerts on the surface,
+expressed in E (the plant's ``plant/truth/force_e``), so its z, ``f_e_n`` = -(R_W_E^T force_w)_z,
+is the pushing force f_E >= 0.
+
+The hover calibration averages the estimate over ``observer.calibration_s`` of hover without
+contact and removes that constant bias (thrust-curve, mass and accelerometer-bias errors) in
+the BODY frame, where an accelerometer bias lives.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+from numpy.typing import NDArray
+
+from firmware_interface.scenario import Scenario
+from udt_sitl.thrust import RotorModel
+
+Vec = NDArray[np.float64]
+Mat = NDArray[np.float64]
+
+__all__ = [
+    "HybridState",
+    "HybridWrenchObserver",
+    "KalmanWrenchObserver",
+    "ObserverDivergedError",
+    "WrenchEstimate",
+    "arm_gravity_wrench",
+    "contact_wrench",
+    "force_in_e",
+    "hybrid_step",
+    "kalman_predict",
+    "kalman_update",
+    "rot_x",
+    "rotational_model",
+    "translational_model",
+]
+
+E3 = np.array([0.0, 0.0, 1.0])
+_FLIP = np.array([1.0, -1.0, -1.0])  # NED <-> NWU, FRD <-> FLU (firmware_interface.frames)
+#: A force estimate beyond this (N) means the filter left any physical range (the vehicle's
+#: whole thrust is ~24 N): the mission aborts on it.
+DIVERGED_FORCE_N = 200.0
+
+
+class ObserverDivergedError(RuntimeError):
+    """The wrench estimate is non-finite or beyond any physical value."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Geometry shared by both observers
+
+
+def rot_x(a: float) -> Mat:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def quat_ned_frd_to_R_W_B(q_wxyz: Vec) -> Mat:
+    """R_W_B (NWU <- FLU) from the wire's q_NED_FRD (w, x, y, z): R = C R_NED_FRD C."""
+    w, x, y, z = float(q_wxyz[0]), float(q_wxyz[1]), -float(q_wxyz[2]), -float(q_wxyz[3])
+    n = w * w + x * x + y * y + z * z
+    s = 2.0 / n if n > 0.0 else 0.0
+    return np.array(
+        [
+            [1.0 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)],
+            [s * (x * y + w * z), 1.0 - s * (x * x + z * z), s * (y * z - w * x)],
+            [s * (x * z - w * y), s * (y * z + w * x), 1.0 - s * (x * x + y * y)],
+        ]
+    )
+
+
+def arm_gravity_wrench(
+    R_W_B: Mat, alpha_rad: float, m_e_kg: float, cog_m: float, joint_offset_m: float, g: float
+) -> tuple[Vec, Vec]:
+    """The manipulator's gravity D as seen by a body-mass model: (force_W, torque_B).
+
+    Force -m_E g e3 (W) acting at the link's centre of gravity r_B = joint_offset e3 +
+    R_x(alpha) cog e3 (B, from the body CoG); torque r_B x (R^T f). In the paper's plane this is
+    D = [0, 0, -m_E g, -m_E g l_GE, 0, 0].
+    """
+    f_w = np.array([0.0, 0.0, -m_e_kg * g])
+    ca, sa = math.cos(alpha_rad), math.sin(alpha_rad)
+    r_b = np.array([0.0, -sa * cog_m, joint_offset_m + ca * cog_m])
+    return f_w, np.cross(r_b, R_W_B.T @ f_w)
+
+
+def force_in_e(force_w: Vec, R_W_B: Mat, alpha_rad: float) -> Vec:
+    """The force the tool exerts on the surface, in E, from the external force on the vehicle (W)."""
+    R_W_E = R_W_B @ rot_x(alpha_rad)
+    return -(R_W_E.T @ force_w)
+
+
+def contact_wrench(
+    force_w: Vec,
+    torque_b: Vec,
+    R_W_B: Mat,
+    d_force_w: Vec,
+    d_torque_b: Vec,
+    bias_f_b: Vec,
+    bias_t_b: Vec,
+) -> tuple[Vec, Vec]:
+    """Estimated wrench minus the arm's gravity D and the body-frame hover bias: (f_W, tau_B)."""
+    f = force_w - d_force_w - R_W_B @ bias_f_b
+    t = torque_b - d_torque_b - bias_t_b
+    return f, t
+
+
+# ---------------------------------------------------------------------------------------------
+# Kalman form: pure functions
+
+
+def translational_model(
+    dt_s: float, m_kg: float, q_velocity: float, q_force: float
+) -> tuple[Mat, Mat, Mat]:
+    """(F, B, Q) of x = [v_W, F_W] with input u = T R e3 / m - g e3 (m/s^2)."""
+    F = np.eye(6)
+    F[0:3, 3:6] = np.eye(3) * (dt_s / m_kg)
+    B = np.zeros((6, 3))
+    B[0:3, :] = np.eye(3) * dt_s
+    Q = np.diag([q_velocity * dt_s] * 3 + [q_force * dt_s] * 3)
+    return F, B, Q
+
+
+def translational_measurement(m_kg: float, r_accel: float, r_velocity: float) -> tuple[Mat, Mat]:
+    """(H, R) for z = [m R a_imu_B - T R e3 (N), v_W (m/s)]."""
+    H = np.zeros((6, 6))
+    H[0:3, 3:6] = np.eye(3)
+    H[3:6, 0:3] = np.eye(3)
+    R = np.diag([m_kg * m_kg * r_accel] * 3 + [r_velocity] * 3)
+    return H, R
+
+
+def rotational_model(
+    dt_s: float, J_diag: Vec, q_rate: float, q_torque: float
+) -> tuple[Mat, Mat, Mat]:
+    """(F, B, Q) of x = [omega_B, tau_B] with input u = tau_rotors - omega x J omega (N m)."""
+    Jinv = np.diag(1.0 / J_diag)
+    F = np.eye(6)
+    F[0:3, 3:6] = Jinv * dt_s
+    B = np.zeros((6, 3))
+    B[0:3, :] = Jinv * dt_s
+    Q = np.diag([q_rate * dt_s] * 3 + [q_torque * dt_s] * 3)
+    return F, B, Q
+
+
+def rotational_measurement(r_gyro: float) -> tuple[Mat, Mat]:
+    H = np.zeros((3, 6))
+    H[:, 0:3] = np.eye(3)
+    return H, np.eye(3) * r_gyro
+
+
+def kalman_predict(x: Vec, P: Mat, F: Mat, Q: Mat, B: Mat, u: Vec) -> tuple[Vec, Mat]:
+    """x = F x + B u, P = F P F^T + Q (filterpy's ``KalmanFilter.predict``)."""
+    return F @ x + B @ u, F @ P @ F.T + Q
+
+
+def kalman_update(x: Vec, P: Mat, z: Vec, H: Mat, R: Mat) -> tuple[Vec, Mat]:
+    """Measurement update in the Joseph form, as filterpy's ``KalmanFilter.update``."""
+    y = z - H @ x
+    PHT = P @ H.T
+    S = H @ PHT + R
+    K = PHT @ np.linalg.inv(S)
+    x = x + K @ y
+    I_KH = np.eye(x.shape[0]) - K @ H
+    return x, I_KH @ P @ I_KH.T + K @ R @ K.T
+
+
+def accel_force_w(accel_b: Vec, thrust_n: float, R_W_B: Mat, m_kg: float) -> Vec:
+    """f_raw = R (m a_imu_B - T e3): the external force the specific force implies (W)."""
+    return R_W_B @ (m_kg * accel_b - thrust_n * E3)
+
+
+def translational_input(thrust_n: float, R_W_B: Mat, m_kg: float, g: float) -> Vec:
+    return R_W_B[:, 2] * (thrust_n / m_kg) - g * E3
+
+
+def rotational_input(tau_rotors_b: Vec, omega_b: Vec, J_diag: Vec) -> Vec:
+    return tau_rotors_b - np.cross(omega_b, J_diag * omega_b)
+
+
+# ---------------------------------------------------------------------------------------------
+# Hybrid form: pure function
+
+
+@dataclass(frozen=True)
+class HybridState:
+    force_w: Vec  # filtered external force F (W)
+    e_l_b: Vec  # integrated momentum model e_L (B)
+    torque_b: Vec  # tau_hat (B)
+
+
+def hybrid_init(
+    accel_b: Vec, omega_b: Vec, R_W_B: Mat, thrust_n: float, m_kg: float, J_diag: Vec
+) -> HybridState:
+    """Start on the first sample: F = f_raw, e_L = L (no torque yet)."""
+    return HybridState(accel_force_w(accel_b, thrust_n, R_W_B, m_kg), J_diag * omega_b, np.zeros(3))
+
+
+def hybrid_step(
+    s: HybridState,
+    accel_b: Vec,
+    omega_b: Vec,
+    R_W_B: Mat,
+    thrust_n: float,
+    tau_rotors_b: Vec,
+    dt_s: float,
+    m_kg: float,
+    J_diag: Vec,
+    k_force: float,
+    k_torque: float,
+) -> HybridState:
+    """One step of Tomic's hybrid observer.
+
+    Force: exact first-order lag (gain 1 - exp(-K_F dt), the ZOH form of dF/dt = K_F (f_raw - F)).
+    Torque: momentum observer, e_L advanced with the previous tau_hat, then tau_hat = K_T (L - e_L).
+    """
+    f_raw = accel_force_w(accel_b, thrust_n, R_W_B, m_kg)
+    a = 1.0 - math.exp(-k_force * dt_s)
+    force_w = s.force_w + a * (f_raw - s.force_w)
+    L = J_diag * omega_b
+    e_l = s.e_l_b + dt_s * (np.cross(L, omega_b) + tau_rotors_b + s.torque_b)
+    return HybridState(force_w, e_l, k_torque * (L - e_l))
+
+
+# ---------------------------------------------------------------------------------------------
+# Stateful classes
+
+
+@dataclass(frozen=True)
+class WrenchEstimate:
+    """One observer output. Frames: W = NWU, B = FLU, E = end effector."""
+
+    t_us: int
+    force_w: Vec  # contact force on the vehicle, D and bias removed (W)
+    torque_b: Vec  # contact torque on the vehicle, D and bias removed (B)
+    force_e: Vec  # the force the tool exerts on the surface (E)
+    raw_force_w: Vec  # the observer's own estimate (contains D and the bias)
+
+    @property
+    def f_e_n(self) -> float:
+        """Pushing force f_E along Z_E (N), >= 0 in contact."""
+        return float(self.force_e[2])
+
+    def torque_w(self, R_W_B: Mat) -> Vec:
+        """The contact torque in W (needs the attitude the estimate was made with)."""
+        return R_W_B @ self.torque_b
+
+
+class _Inputs:
+    """Wire -> internal conversion and the known rotor wrench, shared by both observers."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.m = scenario.vehicle.mass_body_kg
+        self.J = np.asarray(scenario.vehicle.inertia_kgm2, dtype=float)
+        self.g = scenario.world.gravity_m_s2
+        self.arm = scenario.arm
+        self.rotors = RotorModel(scenario.vehicle)
+        self.thrust_max = scenario.vehicle.thrust_max_n
+        ob = scenario.companion.observer
+        self.calibration_us = round(ob.calibration_s * 1e6)
+        self.bias_f_b = np.zeros(3)
+        self.bias_t_b = np.zeros(3)
+        self._cal_f = np.zeros(3)
+        self._cal_t = np.zeros(3)
+        self._cal_n = 0
+        self._cal_end_us: int | None = None
+        self.calibrated = False
+        self.last_t_us: int | None = None
+
+    def convert(
+        self,
+        accel_frd: Vec,
+        gyro_frd: Vec,
+        vel_ned: Vec,
+        q_ned_frd: Vec,
+        motor_cmds: Vec | None,
+        thrust_n: float | None,
+        dt_s: float,
+    ) -> tuple[Vec, Vec, Vec, Mat, float, Vec]:
+        accel_b = np.asarray(accel_frd, dtype=float) * _FLIP
+        omega_b = np.asarray(gyro_frd, dtype=float) * _FLIP
+        vel_w = np.asarray(vel_ned, dtype=float) * _FLIP
+        R = quat_ned_frd_to_R_W_B(np.asarray(q_ned_frd, dtype=float))
+        if motor_cmds is not None:
+            T, tau = self.rotors.step(np.asarray(motor_cmds, dtype=float), dt_s)
+        elif thrust_n is not None:
+            # No motor feedback: the commanded collective thrust, torques unknown (taken as 0,
+            # so the torque estimate then also carries the attitude controller's torques).
+            T, tau = float(thrust_n), np.zeros(3)
+        else:
+            raise ValueError("observer update needs motor_cmds or thrust_n")
+        return accel_b, omega_b, vel_w, R, T, tau
+
+    def dt(self, t_us: int) -> float:
+        dt = 0.0 if self.last_t_us is None else (t_us - self.last_t_us) * 1e-6
+        self.last_t_us = t_us
+        return dt
+
+    def start_calibration(self, t_us: int) -> None:
+        """Average the next calibration_s of estimates (hover, no contact) as the bias."""
+        self._cal_f[:] = 0.0
+        self._cal_t[:] = 0.0
+        self._cal_n = 0
+        self._cal_end_us = t_us + self.calibration_us
+        self.calibrated = False
+
+    @property
+    def calibrating(self) -> bool:
+        return self._cal_end_us is not None
+
+    def finish(
+        self, t_us: int, force_w: Vec, torque_b: Vec, R: Mat, alpha: float
+    ) -> WrenchEstimate:
+        a = self.arm
+        d_f, d_t = arm_gravity_wrench(R, alpha, a.mass_kg, a.cog_m, a.joint_offset_m, self.g)
+        if self._cal_end_us is not None:
+            self._cal_f += R.T @ (force_w - d_f)
+            self._cal_t += torque_b - d_t
+            self._cal_n += 1
+            if t_us >= self._cal_end_us:
+                self.bias_f_b = self._cal_f / self._cal_n
+                self.bias_t_b = self._cal_t / self._cal_n
+                self._cal_end_us = None
+                self.calibrated = True
+        f, t = contact_wrench(force_w, torque_b, R, d_f, d_t, self.bias_f_b, self.bias_t_b)
+        if not (np.all(np.isfinite(f)) and float(f @ f) < DIVERGED_FORCE_N**2):
+            raise ObserverDivergedError(f"wrench estimate diverged at t = {t_us} us: force_w = {f}")
+        return WrenchEstimate(t_us, f, t, force_in_e(f, R, alpha), force_w)
+
+
+class KalmanWrenchObserver:
+    """The Kalman wrench observer on filterpy (two filters: translational W, rotational B)."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.io = _Inputs(scenario)
+        ob = scenario.companion.observer
+        self.cfg = ob
+        self.kf_t = KalmanFilter(dim_x=6, dim_z=6, dim_u=3)
+        self.kf_r = KalmanFilter(dim_x=6, dim_z=3, dim_u=3)
+        self.kf_t.H, self.kf_t.R = translational_measurement(self.io.m, ob.r_accel, ob.r_velocity)
+        self.kf_r.H, self.kf_r.R = rotational_measurement(ob.r_gyro)
+        self._dt_cached: float | None = None
+        self._u_t = np.zeros((3, 1))
+        self._u_r = np.zeros((3, 1))
+        self.started = False
+
+    def _set_dt(self, dt: float) -> None:
+        if dt == self._dt_cached:
+            return
+        c = self.cfg
+        self.kf_t.F, self.kf_t.B, self.kf_t.Q = translational_model(
+            dt, self.io.m, c.q_velocity, c.q_force
+        )
+        self.kf_r.F, self.kf_r.B, self.kf_r.Q = rotational_model(
+            dt, self.io.J, c.q_rate, c.q_torque
+        )
+        self._dt_cached = dt
+
+    def start_calibration(self, t_us: int) -> None:
+        self.io.start_calibration(t_us)
+
+    @property
+    def calibrating(self) -> bool:
+        return self.io.calibrating
+
+    @property
+    def calibrated(self) -> bool:
+        return self.io.calibrated
+
+    def update(
+        self,
+        t_us: int,
+        accel_frd: Vec,
+        gyro_frd: Vec,
+        vel_ned: Vec,
+        q_ned_frd: Vec,
+        motor_cmds: Vec | None = None,
+        thrust_n: float | None = None,
+        joint_rad: float = 0.0,
+    ) -> WrenchEstimate:
+        io = self.io
+        dt = io.dt(t_us)
+        a_b, w_b, v_w, R, T, tau = io.convert(
+            accel_frd, gyro_frd, vel_ned, q_ned_frd, motor_cmds, thrust_n, dt
+        )
+        f_raw = accel_force_w(a_b, T, R, io.m)
+        if not self.started:
+            # Start on the first sample: velocity and force as measured, wide force covariance.
+            self.kf_t.x = np.concatenate([v_w, f_raw]).reshape(6, 1)
+            self.kf_t.P = np.diag([self.cfg.r_velocity] * 3 + [io.m**2 * self.cfg.r_accel] * 3)
+            self.kf_r.x = np.concatenate([w_b, np.zeros(3)]).reshape(6, 1)
+            self.kf_r.P = np.diag([self.cfg.r_gyro] * 3 + [1.0] * 3)
+            self.started = True
+        elif dt > 0.0:
+            self._set_dt(dt)
+            # Zero-order hold: the inputs of the previous sample drive the prediction.
+            self.kf_t.predict(u=self._u_t)
+            self.kf_t.update(np.concatenate([f_raw, v_w]))
+            self.kf_r.predict(u=self._u_r)
+            self.kf_r.update(w_b)
+        self._u_t = translational_input(T, R, io.m, io.g).reshape(3, 1)
+        self._u_r = rotational_input(tau, w_b, io.J).reshape(3, 1)
+        xt = self.kf_t.x
+        xr = self.kf_r.x
+        return io.finish(t_us, xt[3:6, 0].copy(), xr[3:6, 0].copy(), R, joint_rad)
+
+
+class HybridWrenchObserver:
+    """Tomic's hybrid observer (force from acceleration, torque from momentum)."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.io = _Inputs(scenario)
+        ob = scenario.companion.observer
+        self.k_force = ob.force_gain
+        self.k_torque = ob.torque_gain
+        self.state: HybridState | None = None
+        self._tau_prev = np.zeros(3)
+        self._T_prev = 0.0
+
+    def start_calibration(self, t_us: int) -> None:
+        self.io.start_calibration(t_us)
+
+    @property
+    def calibrating(self) -> bool:
+        return self.io.calibrating
+
+    @property
+    def calibrated(self) -> bool:
+        return self.io.calibrated
+
+    def update(
+        self,
+        t_us: int,
+        accel_frd: Vec,
+        gyro_frd: Vec,
+        vel_ned: Vec,
+        q_ned_frd: Vec,
+        motor_cmds: Vec | None = None,
+        thrust_n: float | None = None,
+        joint_rad: float = 0.0,
+    ) -> WrenchEstimate:
+        io = self.io
+        dt = io.dt(t_us)
+        a_b, w_b, _v, R, T, tau = io.convert(
+            accel_frd, gyro_frd, vel_ned, q_ned_frd, motor_cmds, thrust_n, dt
+        )
+        if self.state is None:
+            self.state = hybrid_init(a_b, w_b, R, T, io.m, io.J)
+        elif dt > 0.0:
+            # The momentum integral uses the previous sample's rotor torque (ZOH, as the Kalman).
+            self.state = hybrid_step(
+                self.state,
+                a_b,
+                w_b,
+                R,
+                T,
+                self._tau_prev,
+                dt,
+                io.m,
+                io.J,
+                self.k_force,
+                self.k_torque,
+            )
+        self._tau_prev = tau
+        s = self.state
+        return io.finish(t_us, s.force_w.copy(), s.torque_b.copy(), R, joint_rad)
