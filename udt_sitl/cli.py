@@ -119,13 +119,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    try:
-        from udt_sitl.launcher import demo
-    except ImportError:
-        demo = None
-    if demo is None:
-        _print_table(table_rows())
-        return 0
+    from udt_sitl.launcher import demo
+
     return demo(args)
 
 
@@ -154,14 +149,11 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--out", required=True, help="output PNG file")
     pr.set_defaults(func=cmd_profiles)
 
-    try:
-        from udt_sitl.launcher import add_run_arguments
-    except ImportError:
-        add_run_arguments = None
-    if add_run_arguments is not None:
-        r = sub.add_parser("run", help="plant + autopilot + companion on loopback for one scenario")
-        add_run_arguments(r)
-        r.set_defaults(func=cmd_run)
+    from udt_sitl.launcher import add_run_arguments
+
+    r = sub.add_parser("run", help="plant + autopilot + companion on loopback for one scenario")
+    add_run_arguments(r)
+    r.set_defaults(func=cmd_run)
 
     d = sub.add_parser("demo", help="the main job (make demo)")
     d.add_argument("--out", default="runs/demo", help="run folder")
@@ -170,10 +162,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from udt_sitl.launcher import LaunchError
+
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
-    except (model.ModelError, ScenarioError) as exc:
+    except (model.ModelError, ScenarioError, LaunchError) as exc:
         print(f"udt-sitl: {exc}", file=sys.stderr)
         return 2
 

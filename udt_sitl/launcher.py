@@ -1,0 +1,701 @@
+"""``udt-sitl run``: plant, autopilot and companion as three processes on loopback (issue 6).
+
+The launcher is the only part of ``udt_sitl`` that knows ``sim``, and only as a program it
+starts (never an import), so the companion installs without PyBullet.
+
+Default: full lockstep. The plant waits for the autopilot each sensor tick
+(``udt-sim --lockstep``) and the autopilot waits for the companion each control period
+(``udt-autopilot --lockstep-companion``, docs/INTERFACES.md), so a run is as fast as the three
+programs allow and one seed gives one run. ``--realtime [--speed X]`` paces the plant on the
+wall clock with the companion free-running, as on a bench.
+
+With ``--autopilot px4`` / ``ardupilot`` the simulated autopilot is replaced by a real SITL
+binary named by ``PX4_SITL_BIN`` / ``ARDUPILOT_SITL_BIN`` (PROTOCOLS.md §1-4); those use their
+fixed ports (4560 and 14540 for PX4, 9002 and tcp:5760 for ArduPilot).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import queue
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from firmware_interface import tap
+from firmware_interface.scenario import Scenario, ScenarioError, resolve, to_dict
+from udt_sitl import model
+from udt_sitl.summary import desired_pose, json_safe, summarize
+
+LISTEN_RE = re.compile(r"udt-sim: listening on (tcp|udp):([\d.]+):(\d+)")
+START_TIMEOUT_S = 60.0
+
+
+class LaunchError(RuntimeError):
+    """A program did not start or the run could not be set up."""
+
+
+# ---- scenario file the three programs share -------------------------------------------------
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r} to TOML")
+
+
+def scenario_toml(s: Scenario) -> str:
+    """The whole resolved scenario as TOML (None values are left out: they mean the default)."""
+    lines: list[str] = []
+
+    def section(name: str, d: dict[str, Any]) -> None:
+        scalars = {k: v for k, v in d.items() if not isinstance(v, dict) and v is not None}
+        tables = {k: v for k, v in d.items() if isinstance(v, dict)}
+        if name:
+            lines.append(f"\n[{name}]")
+        for k, v in scalars.items():
+            lines.append(f"{k} = {_toml_value(v)}")
+        for k, v in tables.items():
+            section(f"{name}.{k}" if name else k, v)
+
+    section("", to_dict(s))
+    return "\n".join(lines).lstrip() + "\n"
+
+
+def apply_overrides(
+    s: Scenario,
+    *,
+    beta_deg: float | None = None,
+    roll_deg: float | None = None,
+    force_n: float | None = None,
+    duration_s: float | None = None,
+    seed: int | None = None,
+    observer: str | None = None,
+) -> Scenario:
+    o: dict[str, Any] = {}
+    if beta_deg is not None:
+        o["surface.beta_deg"] = float(beta_deg)
+        o["name"] = f"{s.name}-beta{beta_deg:g}"
+        o["case"] = None
+    if roll_deg is not None or force_n is not None:
+        o["mission.roll_deg"] = None if roll_deg is None else float(roll_deg)
+        o["mission.force_n"] = None if force_n is None else float(force_n)
+        o["case"] = None
+    elif beta_deg is not None and s.mission.roll_deg is not None:
+        # A new beta with the case's roll magnitude, in beta's sign (k_s).
+        o["mission.roll_deg"] = math.copysign(abs(s.mission.roll_deg), beta_deg)
+    if duration_s is not None:
+        o["run.duration_s"] = float(duration_s)
+    if seed is not None:
+        o["run.seed"] = int(seed)
+    if observer is not None:
+        o["companion.observer.kind"] = observer
+    return s.override(o) if o else s
+
+
+# ---- processes ------------------------------------------------------------------------------
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def _entry(module: str) -> list[str]:
+    """A console entry point run by this interpreter (works without the scripts on PATH)."""
+    return [sys.executable, "-c", f"import sys; from {module} import main; sys.exit(main())"]
+
+
+@dataclass
+class Program:
+    name: str
+    argv: list[str]
+    proc: subprocess.Popen[str] | None = None
+    lines: list[str] = field(default_factory=list)
+    returncode: int | None = None
+
+    @property
+    def pid(self) -> int:
+        assert self.proc is not None
+        return self.proc.pid
+
+
+class Stack:
+    """The three programs of one run, their output, and their record files."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        out_dir: str | Path,
+        *,
+        autopilot: str = "sim",
+        realtime: bool = False,
+        speed: float = 1.0,
+        echo: Callable[[str], None] | None = None,
+        offboard_via: Callable[[int], int] | None = None,
+        extra_env: dict[str, str] | None = None,
+    ) -> None:
+        if autopilot not in ("sim", "px4", "ardupilot"):
+            raise LaunchError(f"unsupported autopilot {autopilot!r}: sim, px4 or ardupilot")
+        self.scenario = scenario
+        self.out = Path(out_dir)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.autopilot = autopilot
+        self.realtime = realtime
+        self.speed = speed
+        self.echo = echo
+        self.offboard_via = offboard_via
+        self.env = {**os.environ, "PYTHONUNBUFFERED": "1", **(extra_env or {})}
+        self.programs: dict[str, Program] = {}
+        self.events: queue.Queue[tuple[str, str]] = queue.Queue()
+        self.files = {
+            "plant": self.out / "plant.jsonl",
+            "autopilot": self.out / "autopilot.jsonl",
+            "companion": self.out / "companion.jsonl",
+        }
+        self.scenario_file = self.out / "scenario.toml"
+        self.scenario_file.write_text(scenario_toml(scenario))
+        self.sim_port = 0
+        self.offboard_port = 0
+        self._tmp: tempfile.TemporaryDirectory[str] | None = None
+
+    # -- start ----------------------------------------------------------------------------
+    def start(self) -> None:
+        try:
+            self._start_plant()
+            self._start_companion()
+            self._start_autopilot()
+        except BaseException:
+            self.stop()
+            raise
+
+    def _spawn(self, name: str, argv: list[str], cwd: str | None = None) -> Program:
+        prog = Program(name, argv)
+        prog.proc = subprocess.Popen(
+            argv,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            text=True,
+            bufsize=1,
+            env=self.env,
+            cwd=cwd,
+            start_new_session=True,
+        )
+        self.programs[name] = prog
+        threading.Thread(target=self._reader, args=(prog,), daemon=True).start()
+        return prog
+
+    def _reader(self, prog: Program) -> None:
+        assert prog.proc is not None and prog.proc.stdout is not None
+        out: IO[str] = prog.proc.stdout
+        for line in out:
+            line = line.rstrip("\n")
+            prog.lines.append(line)
+            self.events.put((prog.name, line))
+        self.events.put((prog.name, "\x00exit"))
+
+    def _wait_line(self, name: str, pattern: re.Pattern[str], timeout_s: float) -> re.Match[str]:
+        deadline = time.monotonic() + timeout_s
+        prog = self.programs[name]
+        seen = 0
+        while time.monotonic() < deadline:
+            while seen < len(prog.lines):
+                m = pattern.search(prog.lines[seen])
+                seen += 1
+                if m:
+                    return m
+            assert prog.proc is not None
+            if prog.proc.poll() is not None and seen >= len(prog.lines):
+                tail = "\n".join(prog.lines[-10:])
+                raise LaunchError(
+                    f"{name} exited with {prog.proc.returncode} before it was ready:\n{tail}"
+                )
+            try:
+                src, line = self.events.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            self._show(src, line)
+        raise LaunchError(f"{name} did not print {pattern.pattern!r} within {timeout_s:.0f} s")
+
+    def _start_plant(self) -> None:
+        s = self.scenario
+        ap = "ardupilot" if self.autopilot == "ardupilot" else "px4"
+        port = {"sim": 0, "px4": 4560, "ardupilot": 9002}[self.autopilot]
+        argv = [
+            *_entry("sim.cli"),
+            "--autopilot",
+            ap,
+            "--port",
+            str(port),
+            "--scenario",
+            str(self.scenario_file),
+        ]
+        argv += ["--speed", str(self.speed)] if self.realtime else ["--lockstep"]
+        argv += ["--duration", str(s.run.duration_s), "--seed", str(s.run.seed)]
+        argv += ["--record-to", str(self.files["plant"])]
+        self._spawn("plant", argv)
+        m = self._wait_line("plant", LISTEN_RE, START_TIMEOUT_S)
+        self.sim_port = int(m.group(3))
+
+    def _start_companion(self) -> None:
+        if self.autopilot == "ardupilot":
+            conn = "tcp:127.0.0.1:5760"
+        else:
+            self.offboard_port = 14540 if self.autopilot == "px4" else free_port(socket.SOCK_DGRAM)
+            conn = f"udpin:127.0.0.1:{self.offboard_port}"
+        dialect = "ardupilot" if self.autopilot == "ardupilot" else "px4"
+        argv = [*_entry("udt_sitl.offboard"), "--connect", conn, "--autopilot", dialect]
+        argv += ["--scenario", str(self.scenario_file), "--record-to", str(self.files["companion"])]
+        argv += ["--summary-out", str(self.out / "companion.json")]
+        self._spawn("companion", argv)
+
+    def _start_autopilot(self) -> None:
+        if self.autopilot == "sim":
+            port = self.offboard_port
+            if self.offboard_via is not None:
+                port = self.offboard_via(port)
+            argv = [
+                *_entry("firmware_interface.autopilot.cli"),
+                "--sim",
+                f"tcp:127.0.0.1:{self.sim_port}",
+            ]
+            argv += [
+                "--offboard",
+                f"udpout:127.0.0.1:{port}",
+                "--scenario",
+                str(self.scenario_file),
+            ]
+            argv += ["--gcs", f"udpout:127.0.0.1:{free_port(socket.SOCK_DGRAM)}"]
+            if not self.realtime:
+                argv.append("--lockstep-companion")
+            argv += ["--record-to", str(self.files["autopilot"])]
+            self._spawn("autopilot", argv)
+        elif self.autopilot == "px4":
+            self._start_px4()
+        else:
+            self._start_ardupilot()
+
+    def _start_px4(self) -> None:
+        """PX4 SITL (none_iris, airframe 10016) connecting to the plant on 4560 (PROTOCOLS.md §1)."""
+        binary = _sitl_binary("PX4_SITL_BIN")
+        self._tmp = tempfile.TemporaryDirectory(prefix="udt-px4-")
+        etc = binary.parent.parent / "etc"
+        env = {
+            "PX4_SYS_AUTOSTART": "10016",
+            "PX4_SIM_MODEL": "none_iris",
+            "PX4_SIM_HOSTNAME": "127.0.0.1",
+        }
+        self.env.update(env)
+        argv = [str(binary), "-d", "-i", "0", "-w", self._tmp.name, str(etc)]
+        self._spawn("autopilot", argv, cwd=self._tmp.name)
+
+    def _start_ardupilot(self) -> None:
+        """ArduCopter SITL with the JSON backend (PROTOCOLS.md §3, §4): quad-X, thrust setpoints."""
+        binary = _sitl_binary("ARDUPILOT_SITL_BIN")
+        self._tmp = tempfile.TemporaryDirectory(prefix="udt-ardupilot-")
+        s = self.scenario
+        params = Path(self._tmp.name) / "udt.parm"
+        params.write_text(
+            "FRAME_CLASS 1\nFRAME_TYPE 1\nGUID_OPTIONS 8\n"
+            f"SERVO{s.arm.ardupilot_servo}_FUNCTION 0\nSERVO{s.arm.ardupilot_servo}_MIN 1000\n"
+            f"SERVO{s.arm.ardupilot_servo}_MAX 2000\nSERVO{s.arm.ardupilot_servo}_TRIM 1500\n"
+        )
+        home = f"{s.world.home_lat_deg},{s.world.home_lon_deg},{s.world.home_alt_m},0"
+        argv = [str(binary), "--model", "JSON:127.0.0.1", "--speedup", "1", "-I0", "--home", home]
+        argv += ["--defaults", str(params)]
+        self._spawn("autopilot", argv, cwd=self._tmp.name)
+
+    # -- run ------------------------------------------------------------------------------
+    def _show(self, src: str, line: str) -> None:
+        if self.echo is not None and line != "\x00exit":
+            self.echo(f"[{src}] {line}")
+
+    def wait(self, timeout_s: float, on_tick: Callable[[], None] | None = None) -> None:
+        """Until the companion (the mission) or the plant ends, or the wall timeout."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                src, line = self.events.get(timeout=0.25)
+            except queue.Empty:
+                src, line = "", ""
+            if line:
+                self._show(src, line)
+            if on_tick is not None:
+                on_tick()
+            if self._ended("companion") or self._ended("plant"):
+                return
+        raise LaunchError(f"the run did not end within {timeout_s:.0f} s of wall time")
+
+    def _ended(self, name: str) -> bool:
+        p = self.programs.get(name)
+        return p is not None and p.proc is not None and p.proc.poll() is not None
+
+    def kill(self, name: str, sig: int = signal.SIGKILL) -> None:
+        p = self.programs[name]
+        if p.proc is not None and p.proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.proc.pid, sig)
+
+    def stop(self, grace_s: float = 5.0) -> None:
+        """Terminate what still runs (the companion last: it may still be landing)."""
+        for name in ("plant", "autopilot", "companion"):
+            p = self.programs.get(name)
+            if p is None or p.proc is None:
+                continue
+            if p.proc.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.proc.pid, signal.SIGTERM)
+        for p in self.programs.values():
+            if p.proc is None:
+                continue
+            try:
+                p.returncode = p.proc.wait(timeout=grace_s)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.proc.pid, signal.SIGKILL)
+                p.returncode = p.proc.wait()
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
+
+    def returncodes(self) -> dict[str, int | None]:
+        return {
+            n: (p.proc.poll() if p.proc is not None else None) for n, p in self.programs.items()
+        }
+
+
+def _sitl_binary(var: str) -> Path:
+    value = os.environ.get(var)
+    if not value:
+        raise LaunchError(f"{var} is not set: point it at the SITL binary (see the README)")
+    p = Path(value)
+    if not p.is_file() or not os.access(p, os.X_OK):
+        found = shutil.which(value)
+        if found is None:
+            raise LaunchError(f"{var}={value} is not an executable file")
+        p = Path(found)
+    return p
+
+
+# ---- tailing record files into the recorder -------------------------------------------------
+
+
+class Tail:
+    """Reads the complete new lines of a growing file."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.pos = 0
+        self.partial = ""
+
+    def read(self) -> list[dict[str, Any]]:
+        if not self.path.exists():
+            return []
+        with self.path.open() as f:
+            f.seek(self.pos)
+            data = f.read()
+            self.pos = f.tell()
+        data = self.partial + data
+        lines = data.split("\n")
+        self.partial = lines.pop()
+        out = []
+        for line in lines:
+            with contextlib.suppress(json.JSONDecodeError):
+                out.append(json.loads(line))
+        return out
+
+
+@dataclass
+class RunResult:
+    summary: dict[str, Any]
+    returncodes: dict[str, int | None]
+    out_dir: Path
+
+
+def run(
+    scenario: Scenario,
+    out_dir: str | Path,
+    *,
+    autopilot: str = "sim",
+    realtime: bool = False,
+    speed: float = 1.0,
+    spawn: bool = False,
+    record: bool = True,
+    echo: Callable[[str], None] | None = None,
+    progress: Callable[[str], None] | None = None,
+    wall_timeout_s: float | None = None,
+    during: Callable[[Stack], None] | None = None,
+    offboard_via: Callable[[int], int] | None = None,
+) -> RunResult:
+    """One whole run; refuses an infeasible pose before anything starts (ModelError)."""
+    pose = desired_pose(scenario)  # raises before flight
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rrd = out / "recording.rrd"
+    recorder = None
+    if record:
+        from udt_sitl.recorder import Recorder
+
+        recorder = Recorder(rrd, scenario, spawn=spawn)
+    stack = Stack(
+        scenario,
+        out,
+        autopilot=autopilot,
+        realtime=realtime,
+        speed=speed,
+        echo=echo,
+        offboard_via=offboard_via,
+    )
+    tails = {k: Tail(p) for k, p in stack.files.items()}
+    records: list[dict[str, Any]] = []
+    phase = ["START"]
+    last_progress = [0.0]
+    t_wall0 = time.monotonic()
+
+    def pump() -> None:
+        for tl in tails.values():
+            new = tl.read()
+            if not new:
+                continue
+            records.extend(new)
+            if recorder is not None:
+                recorder.add(new)
+            for r in new:
+                if r.get("p") == "companion/phase":
+                    phase[0] = str(r.get("s"))
+        now = time.monotonic()
+        if progress is not None and now - last_progress[0] >= 1.0:
+            last_progress[0] = now
+            t_sim = (
+                max((r["t"] for r in records[-200:] if isinstance(r.get("t"), int)), default=0)
+                * 1e-6
+            )
+            wall = now - t_wall0
+            progress(
+                f"phase {phase[0]:<14} sim {t_sim:6.1f} s  wall {wall:6.1f} s  rtf {t_sim / wall if wall > 0 else 0:5.1f}x"
+            )
+        if recorder is not None:
+            recorder.flush()
+        if during is not None:
+            during(stack)
+
+    try:
+        stack.start()
+        limit = (
+            wall_timeout_s
+            if wall_timeout_s is not None
+            else max(120.0, scenario.run.duration_s * (2.0 / speed if realtime else 1.0) + 120.0)
+        )
+        stack.wait(limit, on_tick=pump)
+    finally:
+        # the companion may still be landing when the plant ends; give it a moment
+        comp = stack.programs.get("companion")
+        if comp is not None and comp.proc is not None:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                comp.proc.wait(timeout=5.0)
+        stack.stop()
+        wall = time.monotonic() - t_wall0
+        pump_final = [tl.read() for tl in tails.values()]
+        for new in pump_final:
+            records.extend(new)
+            if recorder is not None:
+                recorder.add(new)
+        if recorder is not None:
+            recorder.close()
+    codes = stack.returncodes()
+    summary = summarize(
+        records,
+        scenario,
+        wall_time_s=wall,
+        recording=str(rrd) if record else "",
+        mission_exit_ok=codes.get("companion") == 0,
+    )
+    summary["returncodes"] = codes
+    summary["force_model_n"] = float(pose.force_n)
+    (out / "summary.json").write_text(json.dumps(json_safe(summary), indent=2) + "\n")
+    return RunResult(summary, codes, out)
+
+
+# ---- command line ---------------------------------------------------------------------------
+
+
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--case", type=int, help="paper Table I case 1..6 (default 3)")
+    g.add_argument("--scenario", help="scenario TOML file")
+    p.add_argument(
+        "--beta-deg", type=float, help="override the surface angle beta (deg), either sign"
+    )
+    f = p.add_mutually_exclusive_group()
+    f.add_argument("--roll-deg", type=float, help="override the desired roll (deg)")
+    f.add_argument(
+        "--force-n",
+        type=float,
+        help="override the desired force (N): roll and joint from the model",
+    )
+    p.add_argument(
+        "--autopilot",
+        choices=("sim", "px4", "ardupilot"),
+        default="sim",
+        help="simulated autopilot, or real SITL via PX4_SITL_BIN / ARDUPILOT_SITL_BIN",
+    )
+    p.add_argument(
+        "--observer", choices=("kalman", "hybrid"), help="observer feeding the force loop"
+    )
+    p.add_argument("--duration", type=float, help="sim-time limit (s)")
+    p.add_argument("--seed", type=int, help="seed of every random generator")
+    p.add_argument("--out", default=None, help="run folder (default runs/<scenario>)")
+    p.add_argument("--json", action="store_true", help="also print the summary as JSON")
+    p.add_argument("--spawn", action="store_true", help="open a Rerun viewer on the live run")
+    p.add_argument(
+        "--realtime",
+        action="store_true",
+        help="pace the plant on the wall clock, companion free-running",
+    )
+    p.add_argument(
+        "--speed", type=float, default=1.0, help="real-time speed factor with --realtime"
+    )
+    p.add_argument("--no-record", action="store_true", help="no Rerun recording")
+    p.add_argument(
+        "--verbose", action="store_true", help="echo every line the three programs print"
+    )
+
+
+def scenario_from_args(args: argparse.Namespace) -> Scenario:
+    s = resolve(getattr(args, "case", None), getattr(args, "scenario", None))
+    return apply_overrides(
+        s,
+        beta_deg=args.beta_deg,
+        roll_deg=args.roll_deg,
+        force_n=args.force_n,
+        duration_s=args.duration,
+        seed=args.seed,
+        observer=args.observer,
+    )
+
+
+SUMMARY_LINE_KEYS = (
+    "force_desired_n",
+    "force_true_ss_n",
+    "force_est_ss_n",
+    "thrust_desired_n",
+    "thrust_ss_n",
+    "roll_ss_deg",
+    "settle_time_s",
+    "slide_m",
+    "observer_rms_n",
+    "contact_lost",
+    "mission_ok",
+    "sim_time_s",
+    "wall_time_s",
+    "rtf",
+)
+
+
+def print_summary(summary: dict[str, Any]) -> None:
+    for k in SUMMARY_LINE_KEYS:
+        v = summary.get(k)
+        print(f"{k:>18}  {v:.4f}" if isinstance(v, float) else f"{k:>18}  {v}")
+
+
+def run_from_args(args: argparse.Namespace) -> int:
+    s = scenario_from_args(args)
+    desired_pose(s)  # refuse before anything starts
+    out = Path(args.out or f"runs/{s.name}")
+    if args.realtime and not (0.01 <= args.speed <= 1000):
+        raise ScenarioError("--speed", args.speed, "valid range is [0.01, 1000]")
+    print(f"udt-sitl: {s.name}: beta {s.surface.beta_deg:g} deg, run folder {out}", file=sys.stderr)
+    res = run(
+        s,
+        out,
+        autopilot=args.autopilot,
+        realtime=args.realtime,
+        speed=args.speed,
+        spawn=args.spawn,
+        record=not args.no_record,
+        echo=(lambda line: print(line, file=sys.stderr)) if args.verbose else None,
+        progress=lambda line: print(f"udt-sitl: {line}", file=sys.stderr, flush=True),
+    )
+    if args.json:
+        print(json.dumps(json_safe(res.summary)))
+    else:
+        print_summary(res.summary)
+        print(f"wrote {res.out_dir / 'summary.json'} and {res.summary['recording']}")
+    return 0 if res.summary["mission_ok"] else 1
+
+
+def demo(args: argparse.Namespace) -> int:
+    """``make demo``: the paper's model table, then the closed-loop run of case 3 with a recording."""
+    from udt_sitl.cli import _print_table, table_rows
+
+    print("The paper's Table I from the static-equilibrium model:")
+    _print_table(table_rows())
+    print(
+        "\nClosed loop, case 3 (beta -60 deg, phi_d -10 deg), plant + autopilot + companion in lockstep:"
+    )
+    ns = argparse.Namespace(
+        case=3,
+        scenario=None,
+        beta_deg=None,
+        roll_deg=None,
+        force_n=None,
+        autopilot="sim",
+        observer=None,
+        duration=None,
+        seed=None,
+        out=getattr(args, "out", "runs/demo"),
+        json=False,
+        spawn=False,
+        realtime=False,
+        speed=1.0,
+        no_record=False,
+        verbose=False,
+    )
+    rc = run_from_args(ns)
+    print("\nOpen the timeline with:  .venv/bin/rerun " + str(Path(ns.out) / "recording.rrd"))
+    return rc
+
+
+def main(argv: Sequence[str] | None = None) -> int:  # pragma: no cover - udt_sitl.cli is the entry
+    from udt_sitl.cli import main as cli_main
+
+    return cli_main(["run", *(argv or [])])
+
+
+__all__ = [
+    "LaunchError",
+    "RunResult",
+    "Stack",
+    "add_run_arguments",
+    "apply_overrides",
+    "demo",
+    "model",
+    "run",
+    "run_from_args",
+    "scenario_toml",
+    "tap",
+]
