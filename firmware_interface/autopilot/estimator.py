@@ -1,0 +1,305 @@
+"""State estimation from the HIL sensors only (PROTOCOLS.md section 1; never the plant's truth).
+
+Attitude: a nonlinear complementary filter on SO(3) (Mahony, Hamel, Pflimlin 2008): the gyro is
+integrated, the accelerometer's gravity direction corrects roll and pitch and the magnetometer
+corrects yaw only, with a gyro-bias integral. The accelerometer measures specific force, which
+equals -g only when the vehicle does not accelerate; in static contact the contact force is
+part of the balance and the reading is still -g, but while accelerating it is not, so the tilt
+correction is gated on | |a| - g | and on the rotation rate.
+
+Position / velocity: per NED axis a third-order complementary filter (position, velocity,
+accelerometer bias) driven by the accelerometer rotated to NED (specific force + gravity, which
+includes contact forces, so it stays right in contact) and corrected by GPS position and
+velocity (or motion-capture ODOMETRY) and by the barometer for the vertical channel.
+
+Frames: NED world, FRD body, quaternion (w, x, y, z) rotating FRD vectors into NED. Plain float
+arithmetic: at 250 Hz numpy's per-call overhead would dominate these 3-vectors.
+"""
+
+from __future__ import annotations
+
+import math
+
+from firmware_interface.frames import geodetic_to_ned, isa_altitude_m
+
+__all__ = ["AttitudeEstimator", "PositionEstimator"]
+
+# The accelerometer's tilt correction is trusted only when the specific force is within this
+# fraction of g (the vehicle is then close to unaccelerated) and the rotation is slow.
+_ACC_GATE_FRAC = 0.1
+_RATE_GATE_RAD_S = 1.5
+# While landed and disarmed the filter uses fast gains for the initial alignment (PX4 does a
+# similar fast tilt alignment before arming) so the gyro bias is learned before take-off.
+_ALIGN_KP = 5.0
+_ALIGN_KI = 2.0
+_GYRO_BIAS_MAX = 0.05  # rad/s: bound of the bias estimate (turn-on bias is below 8.7e-3)
+
+
+def _wrap_pi(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class AttitudeEstimator:
+    """Complementary filter; ``q`` (w, x, y, z) is R_NED_FRD, ``omega_frd`` the bias-free rate."""
+
+    def __init__(
+        self, mag_field_ned_gauss: tuple[float, float, float], g: float, gain: float
+    ) -> None:
+        self.g = g
+        self.kp = gain
+        # Critically damped bias loop: s^2 + kp s + ki with ki = kp^2 / 4.
+        self.ki = 0.25 * gain * gain
+        self.declination = math.atan2(mag_field_ned_gauss[1], mag_field_ned_gauss[0])
+        self.q = (1.0, 0.0, 0.0, 0.0)
+        self.bias = [0.0, 0.0, 0.0]
+        self.omega_frd = (0.0, 0.0, 0.0)
+        self.initialized = False
+        self.fast_align = True
+        self.align_time_s = 0.0
+        self.acc_used = False
+
+    def set_gain(self, gain: float) -> None:
+        self.kp = gain
+        self.ki = 0.25 * gain * gain
+
+    def initialize(
+        self, accel_frd: tuple[float, float, float], mag_frd: tuple[float, float, float] | None
+    ) -> None:
+        """Roll and pitch from the gravity direction, yaw from the horizontal field."""
+        fx, fy, fz = accel_frd
+        roll = math.atan2(-fy, -fz)
+        pitch = math.atan2(fx, math.sqrt(fy * fy + fz * fz))
+        yaw = 0.0
+        if mag_frd is not None:
+            mx, my, mz = mag_frd
+            cr, sr = math.cos(roll), math.sin(roll)
+            cp, sp = math.cos(pitch), math.sin(pitch)
+            # m_level = Ry(pitch) Rx(roll) m_body (undo the tilt of R = Rz Ry Rx).
+            ly = cr * my - sr * mz
+            lx = cp * mx + sp * (sr * my + cr * mz)
+            yaw = _wrap_pi(self.declination - math.atan2(ly, lx))
+        cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+        cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+        cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+        self.q = (
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        )
+        self.initialized = True
+
+    def update(
+        self,
+        dt: float,
+        gyro_frd: tuple[float, float, float],
+        accel_frd: tuple[float, float, float],
+        mag_frd: tuple[float, float, float] | None,
+    ) -> None:
+        if not self.initialized:
+            self.initialize(accel_frd, mag_frd)
+            return
+        w, x, y, z = self.q
+        gx = gyro_frd[0] - self.bias[0]
+        gy = gyro_frd[1] - self.bias[1]
+        gz = gyro_frd[2] - self.bias[2]
+        if self.fast_align:
+            kp, ki = _ALIGN_KP, _ALIGN_KI
+            self.align_time_s += dt
+        else:
+            kp, ki = self.kp, self.ki
+        # Estimated "down" in the body: third row of R_NED_FRD.
+        dx = 2.0 * (x * z - w * y)
+        dy = 2.0 * (y * z + w * x)
+        dz = w * w - x * x - y * y + z * z
+        ex = ey = ez = 0.0
+        fx, fy, fz = accel_frd
+        fn = math.sqrt(fx * fx + fy * fy + fz * fz)
+        rate2 = gx * gx + gy * gy + gz * gz
+        self.acc_used = (
+            fn > 0.0
+            and abs(fn - self.g) < _ACC_GATE_FRAC * self.g
+            and rate2 < _RATE_GATE_RAD_S * _RATE_GATE_RAD_S
+        )
+        if self.acc_used:
+            # Measured down = -f / |f|; correction e = v_meas x v_est moves the estimate to it.
+            mx_, my_, mz_ = -fx / fn, -fy / fn, -fz / fn
+            ex = my_ * dz - mz_ * dy
+            ey = mz_ * dx - mx_ * dz
+            ez = mx_ * dy - my_ * dx
+        if mag_frd is not None:
+            bx, by, bz = mag_frd
+            # Field in NED through the estimate; only its horizontal heading is used.
+            n_ = (
+                (1 - 2 * (y * y + z * z)) * bx + 2 * (x * y - w * z) * by + 2 * (x * z + w * y) * bz
+            )
+            e_ = (
+                2 * (x * y + w * z) * bx + (1 - 2 * (x * x + z * z)) * by + 2 * (y * z - w * x) * bz
+            )
+            if n_ * n_ + e_ * e_ > 1e-8:
+                herr = _wrap_pi(math.atan2(e_, n_) - self.declination)
+                # A yaw too large by herr is undone by a rotation -herr about NED down.
+                ex -= herr * dx
+                ey -= herr * dy
+                ez -= herr * dz
+        if ki > 0.0:
+            b = self.bias
+            b[0] = min(_GYRO_BIAS_MAX, max(-_GYRO_BIAS_MAX, b[0] - ki * ex * dt))
+            b[1] = min(_GYRO_BIAS_MAX, max(-_GYRO_BIAS_MAX, b[1] - ki * ey * dt))
+            b[2] = min(_GYRO_BIAS_MAX, max(-_GYRO_BIAS_MAX, b[2] - ki * ez * dt))
+        self.omega_frd = (gx, gy, gz)
+        wx = gx + kp * ex
+        wy = gy + kp * ey
+        wz = gz + kp * ez
+        h = 0.5 * dt
+        nw = w + h * (-x * wx - y * wy - z * wz)
+        nx = x + h * (w * wx + y * wz - z * wy)
+        ny = y + h * (w * wy - x * wz + z * wx)
+        nz = z + h * (w * wz + x * wy - y * wx)
+        inv = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+        self.q = (nw * inv, nx * inv, ny * inv, nz * inv)
+
+    def rotation(self) -> tuple[float, ...]:
+        """R_NED_FRD row-major as 9 floats."""
+        return quat_to_rot9(self.q)
+
+
+def quat_to_rot9(q: tuple[float, float, float, float]) -> tuple[float, ...]:
+    w, x, y, z = q
+    return (
+        1 - 2 * (y * y + z * z),
+        2 * (x * y - w * z),
+        2 * (x * z + w * y),
+        2 * (x * y + w * z),
+        1 - 2 * (x * x + z * z),
+        2 * (y * z - w * x),
+        2 * (x * z - w * y),
+        2 * (y * z + w * x),
+        1 - 2 * (x * x + y * y),
+    )
+
+
+class PositionEstimator:
+    """NED position, velocity and accelerometer bias (per axis) from accel + GPS / mocap + baro.
+
+    Gains (continuous time): ``k_pos`` pulls the position to a measured one, ``k_vel`` the
+    velocity to a measured one, ``k_bias`` learns the accelerometer bias from the velocity
+    innovation. With GPS velocity the velocity loop is s^2 + k_vel s + k_bias.
+    """
+
+    def __init__(
+        self,
+        home_lat_deg: float,
+        home_lon_deg: float,
+        home_alt_m: float,
+        g: float,
+        gains: tuple[float, float, float] | list[float],
+    ) -> None:
+        self.home = (home_lat_deg, home_lon_deg, home_alt_m)
+        self.g = g
+        self.k_pos, self.k_vel, self.k_bias = (float(v) for v in gains)
+        self.pos = [0.0, 0.0, 0.0]
+        self.vel = [0.0, 0.0, 0.0]
+        self.bias = [0.0, 0.0, 0.0]
+        self.acc_ned = (0.0, 0.0, 0.0)
+        self.have_pos = False
+        self.have_baro = False
+        self.baro_offset_m = 0.0
+        self.last_gps_us = -1
+        self.last_baro_us = -1
+        self.gps_fix = 0
+        self.gps_sats = 0
+        self.gps_count = 0
+
+    def predict(self, dt: float, R: tuple[float, ...], f: tuple[float, float, float]) -> None:
+        """Integrate a_NED = R f + g e3 - bias over dt."""
+        fx, fy, fz = f
+        b = self.bias
+        ax = R[0] * fx + R[1] * fy + R[2] * fz - b[0]
+        ay = R[3] * fx + R[4] * fy + R[5] * fz - b[1]
+        az = R[6] * fx + R[7] * fy + R[8] * fz + self.g - b[2]
+        self.acc_ned = (ax, ay, az)
+        p, v = self.pos, self.vel
+        h = 0.5 * dt * dt
+        p[0] += v[0] * dt + ax * h
+        p[1] += v[1] * dt + ay * h
+        p[2] += v[2] * dt + az * h
+        v[0] += ax * dt
+        v[1] += ay * dt
+        v[2] += az * dt
+
+    def _correct_pos(self, i: int, meas: float, dt: float, k_pos: float) -> None:
+        e = meas - self.pos[i]
+        if not self.have_pos:
+            return
+        self.pos[i] += min(1.0, k_pos * dt) * e
+        # Without a velocity measurement the position innovation also drives the velocity
+        # (second-order loop with the same bandwidth, critically damped).
+        self.vel[i] += min(1.0, 0.25 * k_pos * k_pos * dt) * e
+
+    def _correct_vel(self, i: int, meas: float, dt: float) -> None:
+        e = meas - self.vel[i]
+        self.vel[i] += min(1.0, self.k_vel * dt) * e
+        self.bias[i] -= self.k_bias * dt * e
+
+    def gps(
+        self,
+        t_us: int,
+        lat_deg: float,
+        lon_deg: float,
+        alt_m: float,
+        vel_ned: tuple[float, float, float] | None,
+        fix_type: int,
+        sats: int,
+    ) -> None:
+        self.gps_fix = fix_type
+        self.gps_sats = sats
+        if fix_type < 3:
+            return
+        p = geodetic_to_ned(lat_deg, lon_deg, alt_m, *self.home)
+        dt = 0.1 if self.last_gps_us < 0 else max(1e-3, (t_us - self.last_gps_us) * 1e-6)
+        self.last_gps_us = t_us
+        self.gps_count += 1
+        if not self.have_pos:
+            self.pos = [float(p[0]), float(p[1]), self.pos[2] if self.have_baro else float(p[2])]
+            if vel_ned is not None:
+                self.vel = list(vel_ned)
+            self.have_pos = True
+            return
+        self._correct_pos(0, float(p[0]), dt, self.k_pos)
+        self._correct_pos(1, float(p[1]), dt, self.k_pos)
+        if vel_ned is not None:
+            for i in range(3):
+                self._correct_vel(i, vel_ned[i], dt)
+        # GPS altitude only re-centres the barometer's offset, slowly (baro is 5x less noisy).
+        d_baro = self.pos[2]
+        self.baro_offset_m += 0.02 * dt * (float(p[2]) - d_baro)
+        if not self.have_baro:
+            self._correct_pos(2, float(p[2]), dt, self.k_pos)
+
+    def mocap(self, t_us: int, pos_ned: tuple[float, float, float], dt: float) -> None:
+        if not self.have_pos:
+            self.pos = list(pos_ned)
+            self.have_pos = True
+            return
+        # Motion capture is precise: a stiffer pull than GPS.
+        k = 4.0 * self.k_pos
+        for i in range(3):
+            self._correct_pos(i, pos_ned[i], dt, k)
+        # The velocity innovation of mocap is the position's; it also teaches the bias.
+        for i in range(3):
+            self.bias[i] -= 0.1 * self.k_bias * dt * (pos_ned[i] - self.pos[i])
+
+    def baro(self, t_us: int, pressure_hpa: float) -> None:
+        d = self.home[2] - isa_altitude_m(pressure_hpa * 100.0) + self.baro_offset_m
+        dt = 0.02 if self.last_baro_us < 0 else max(1e-3, (t_us - self.last_baro_us) * 1e-6)
+        self.last_baro_us = t_us
+        if not self.have_baro:
+            self.have_baro = True
+            self.pos[2] = d
+            return
+        self._correct_pos(2, d, dt, self.k_pos)
+
+    @property
+    def converged(self) -> bool:
+        return self.have_pos and self.have_baro and self.gps_count >= 10

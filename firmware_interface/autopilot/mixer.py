@@ -1,0 +1,126 @@
+"""Quad-X control allocation, desaturation and thrust-curve inversion (docs/INTERFACES.md).
+
+Normalized collective u in [0, 1] means T = u T_max with T_max = 4 k_f omega_max^2. The mixer
+turns (T, M_x, M_y, M_z) in FRD into rotor thrusts T_i with the inverse of the allocation
+matrix built from the scenario's rotor geometry (PX4's ActuatorEffectivenessRotors convention:
+rotor i at bearing theta_i in FRD, thrust along -z, spin CCW seen from above gives a +z FRD
+drag moment), then into motor commands through the motor model omega = omega_min +
+c (omega_max - omega_min), T_i = k_f omega^2.
+
+Saturation priority (PX4's multicopter mixer without airmode on yaw): roll and pitch first;
+the collective is shifted (down at the top, up at the bottom) so the roll/pitch differential
+fits; yaw is served by a further collective shift if that fits, else scaled down.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from firmware_interface.scenario import VehicleConfig
+
+__all__ = ["Mixer", "allocation_matrix"]
+
+
+def allocation_matrix(v: VehicleConfig) -> np.ndarray:
+    """A (4x4): [T_sum, M_x, M_y, M_z]_FRD = A [T_1..T_4], PX4 motor order."""
+    A = np.zeros((4, 4))
+    for i in range(4):
+        th = math.radians(v.rotor_yaw_deg_frd[i])
+        x, y = v.rotor_arm_m * math.cos(th), v.rotor_arm_m * math.sin(th)
+        A[0, i] = 1.0
+        A[1, i] = -y  # r x (0, 0, -T): x component -y T
+        A[2, i] = x  # y component x T
+        A[3, i] = v.k_m_over_k_f if v.rotor_ccw[i] else -v.k_m_over_k_f
+    return A
+
+
+class Mixer:
+    def __init__(self, v: VehicleConfig) -> None:
+        self.k_f = v.k_f
+        self.omega_min = v.omega_min_rad_s
+        self.omega_max = v.omega_max_rad_s
+        self.t_rotor_max = v.k_f * v.omega_max_rad_s**2
+        self.t_rotor_min = v.k_f * v.omega_min_rad_s**2
+        self.thrust_max_n = 4.0 * self.t_rotor_max
+        self.A = allocation_matrix(v)
+        Ainv = np.linalg.inv(self.A)
+        self._col = tuple(float(Ainv[i, 0]) for i in range(4))
+        self._mx = tuple(float(Ainv[i, 1]) for i in range(4))
+        self._my = tuple(float(Ainv[i, 2]) for i in range(4))
+        self._mz = tuple(float(Ainv[i, 3]) for i in range(4))
+        self.thrusts = [0.0, 0.0, 0.0, 0.0]
+        self.saturated = False
+
+    def thrust_to_command(self, t_n: float) -> float:
+        """Motor command c in [0, 1] giving rotor thrust t_n (inverse of the quadratic curve)."""
+        if t_n <= 0.0:
+            om = 0.0
+        else:
+            om = math.sqrt(t_n / self.k_f)
+        c = (om - self.omega_min) / (self.omega_max - self.omega_min)
+        return 0.0 if c < 0.0 else (1.0 if c > 1.0 else c)
+
+    def command_to_thrust(self, c: float) -> float:
+        om = self.omega_min + c * (self.omega_max - self.omega_min)
+        return self.k_f * om * om
+
+    def mix(self, u: float, mx: float, my: float, mz: float) -> list[float]:
+        """Motor commands [c_1..c_4] for collective u (normalized) and FRD moments (N m)."""
+        tmin, tmax = self.t_rotor_min, self.t_rotor_max
+        T = (0.0 if u < 0.0 else (1.0 if u > 1.0 else u)) * self.thrust_max_n
+        col, ax, ay, az = self._col, self._mx, self._my, self._mz
+        rp = [ax[i] * mx + ay[i] * my for i in range(4)]
+        yw = [az[i] * mz for i in range(4)]
+        base = [col[i] * T for i in range(4)]
+        sat = False
+        # 1) roll/pitch differential larger than the rotor range: scale it (keeps its direction).
+        lo_rp, hi_rp = min(rp), max(rp)
+        span = hi_rp - lo_rp
+        if span > tmax - tmin:
+            s = (tmax - tmin) / span
+            rp = [r * s for r in rp]
+            lo_rp, hi_rp = lo_rp * s, hi_rp * s
+            sat = True
+        # 2) shift the collective so base + rp fits [tmin, tmax] (the shift is common to all).
+        c0 = base[0]  # symmetric frames: every rotor carries T / 4 of the collective
+        shift_lo = tmin - (c0 + lo_rp)
+        shift_hi = tmax - (c0 + hi_rp)
+        shift = 0.0
+        if shift_lo > 0.0:
+            shift = shift_lo
+            sat = True
+        elif shift_hi < 0.0:
+            shift = shift_hi
+            sat = True
+        out = [base[i] + shift + rp[i] for i in range(4)]
+        # 3) yaw: a further common shift if the full yaw then fits, else scale the yaw down.
+        tot = [out[i] + yw[i] for i in range(4)]
+        lo, hi = min(tot), max(tot)
+        if lo >= tmin and hi <= tmax:
+            out = tot
+        elif hi - lo <= tmax - tmin:
+            d = tmin - lo if lo < tmin else tmax - hi
+            out = [t + d for t in tot]
+            sat = True
+        else:
+            s = 1.0
+            for i in range(4):
+                y = yw[i]
+                if y > 0.0:
+                    s = min(s, (tmax - out[i]) / y)
+                elif y < 0.0:
+                    s = min(s, (tmin - out[i]) / y)
+            s = max(0.0, s)
+            out = [out[i] + s * yw[i] for i in range(4)]
+            sat = True
+        self.saturated = sat
+        self.thrusts = out
+        return [self.thrust_to_command(t) for t in out]
+
+    def wrench(self, commands: list[float]) -> tuple[float, float, float, float]:
+        """(T, M_x, M_y, M_z) FRD produced by motor commands (for tests and telemetry)."""
+        t = [self.command_to_thrust(c) for c in commands]
+        A = self.A
+        return tuple(float(sum(A[r, i] * t[i] for i in range(4))) for r in range(4))  # type: ignore[return-value]
