@@ -1,0 +1,121 @@
+#!/usr/bin/env python3
+"""Whole-stack speed: case 3 in full lockstep (plant + autopilot + companion, three processes),
+and the plant alone, measured in the same invocation (issue 6, "Speed").
+
+    .venv/bin/python tools/bench_stack.py [--case 3] [--duration S] [--no-record] [--json]
+
+Reported:
+- stack_rtf: sim time / wall time of the whole three-process run;
+- plant_alone_rtf: the same plant stepping in this process with no peer (hover commands, sensors
+  and HIL_SENSOR encoding included), over as many ticks as the run had;
+- cpu_s per program (psutil, sampled while each runs) and each program's own RTF
+  (sim time / its CPU seconds): where the time goes;
+- ratio = stack_rtf / plant_alone_rtf.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from firmware_interface.scenario import load_case
+
+
+def plant_alone(case: int, ticks: int) -> dict[str, Any]:
+    from sim.plant import Plant
+
+    s = load_case(case)
+    plant = Plant(s, np.random.default_rng(s.run.seed))
+    hover = float(
+        np.sqrt(s.mass_total_kg * s.world.gravity_m_s2 / 4 / s.vehicle.k_f)
+        / s.vehicle.omega_max_rad_s
+    )
+    encode = getattr(plant, "encode_tick", None)
+    t0 = time.perf_counter()
+    for _ in range(ticks):
+        plant.step([hover] * 4, 0.0)
+        if encode is not None:
+            encode()
+    wall = time.perf_counter() - t0
+    sim_s = ticks / s.sensors.imu_rate_hz
+    return {"ticks": ticks, "wall_s": wall, "rtf": sim_s / wall, "us_per_tick": 1e6 * wall / ticks}
+
+
+def stack(case: int, duration: float | None, record: bool, out: Path) -> dict[str, Any]:
+    import psutil
+
+    from udt_sitl.launcher import Stack, apply_overrides, run
+
+    s = apply_overrides(load_case(case), duration_s=duration)
+    cpu: dict[str, float] = {}
+
+    def sample(st: Stack) -> None:
+        for name, prog in st.programs.items():
+            if prog.proc is None or prog.proc.poll() is not None:
+                continue
+            try:
+                p = psutil.Process(prog.proc.pid)
+                total = sum(
+                    c.cpu_times().user + c.cpu_times().system
+                    for c in [p, *p.children(recursive=True)]
+                )
+                cpu[name] = max(cpu.get(name, 0.0), total)
+            except psutil.Error:
+                pass
+
+    res = run(s, out, record=record, during=sample)
+    sm = res.summary
+    sim_s = sm["sim_time_s"]
+    return {
+        "sim_time_s": sim_s,
+        "wall_time_s": sm["wall_time_s"],
+        "rtf": sm["rtf"],
+        "mission_ok": sm["mission_ok"],
+        "cpu_s": cpu,
+        "program_rtf": {k: (sim_s / v if v > 0 else None) for k, v in cpu.items()},
+        "ticks": round(sim_s * s.sensors.imu_rate_hz),
+    }
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--case", type=int, default=3)
+    p.add_argument("--duration", type=float, default=None)
+    p.add_argument("--no-record", action="store_true")
+    p.add_argument("--out", default="runs/bench")
+    p.add_argument("--json", action="store_true")
+    a = p.parse_args()
+    st = stack(a.case, a.duration, not a.no_record, Path(a.out))
+    pl = plant_alone(a.case, max(st["ticks"], 2500))
+    result = {
+        "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0]},
+        "stack": st,
+        "plant_alone": pl,
+        "ratio_stack_over_plant": st["rtf"] / pl["rtf"],
+    }
+    if a.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(
+            f"whole stack, case {a.case}, full lockstep: {st['rtf']:.1f}x real time ({st['sim_time_s']:.1f} s sim in {st['wall_time_s']:.1f} s wall, mission_ok={st['mission_ok']})"
+        )
+        for k, v in st["cpu_s"].items():
+            print(f"  {k:<10} cpu {v:6.2f} s  -> {st['program_rtf'][k]:.1f}x on its own")
+        print(
+            f"plant alone (in process):         {pl['rtf']:.1f}x real time ({pl['us_per_tick']:.0f} us per 4 ms tick)"
+        )
+        print(f"ratio stack / plant alone:        {result['ratio_stack_over_plant']:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
