@@ -917,31 +917,39 @@ class Link:
                 i = j
                 continue
             if b0 == _STX_V2:
-                if n - i < _HEADER_V2:
-                    break
-                mlen = buf[i + 1]
-                iflags = buf[i + 2]
-                if iflags & ~_IFLAG_SIGNED:
-                    if i >= quiet:
-                        c.malformed += 1
-                        quiet = i + 12 + mlen
-                    i += 1
-                    continue
-                hlen = _HEADER_V2
-                total = 12 + mlen + (_SIG_LEN if iflags else 0)
-                if n - i < total:
-                    break
-                msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
-            else:
-                if n - i < _HEADER_V1:
-                    break
+                if n - i >= _HEADER_V2:
+                    mlen = buf[i + 1]
+                    iflags = buf[i + 2]
+                    if iflags & ~_IFLAG_SIGNED:
+                        if i >= quiet:
+                            c.malformed += 1
+                            quiet = i + 12 + mlen
+                        i += 1
+                        continue
+                    hlen = _HEADER_V2
+                    total = 12 + mlen + (_SIG_LEN if iflags else 0)
+                else:
+                    total = 0
+            elif n - i >= _HEADER_V1:
                 mlen = buf[i + 1]
                 iflags = 0
                 hlen = _HEADER_V1
                 total = 8 + mlen
-                if n - i < total:
-                    break
-                msgid = buf[i + 5]
+            else:
+                total = 0
+            if total == 0 or n - i < total:
+                if not final:
+                    break  # the rest of the frame is still on its way
+                # Truncated frame in a datagram: nothing can complete it. Resync after the
+                # marker in case a whole frame follows inside the claimed length.
+                if i >= quiet:
+                    c.malformed += 1
+                    quiet = n
+                i += 1
+                continue
+            msgid = (
+                buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16) if hlen == 10 else buf[i + 5]
+            )
             plan = _DECODE_PLANS.get(msgid) or _decode_plan(msgid)
             if plan is None:
                 if i >= quiet:
@@ -1017,11 +1025,6 @@ class Link:
                 c.dropped += (seq - prev - 1) & 0xFF
             last_seq[src] = seq
             i += total
-        if final and i < n:
-            # A truncated frame at the end of a datagram (nothing later can complete it).
-            if i >= quiet:
-                c.malformed += 1
-            return n
         return i
 
     def _check_signature(
