@@ -180,6 +180,7 @@ class Stack:
         self.scenario_file.write_text(scenario_toml(scenario))
         self.sim_port = 0
         self.offboard_port = 0
+        self.phase = "START"  # the companion's mission phase, from its records
         self._tmp: tempfile.TemporaryDirectory[str] | None = None
 
     # -- start ----------------------------------------------------------------------------
@@ -334,8 +335,11 @@ class Stack:
         if self.echo is not None and line != "\x00exit":
             self.echo(f"[{src}] {line}")
 
-    def wait(self, timeout_s: float, on_tick: Callable[[], None] | None = None) -> None:
-        """Until the companion (the mission) or the plant ends, or the wall timeout."""
+    def wait(
+        self, timeout_s: float, on_tick: Callable[[], None] | None = None, until: str = "mission"
+    ) -> None:
+        """Until the companion (the mission) or the plant ends (``until="plant"``: the plant
+        only), or the wall timeout."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             try:
@@ -346,7 +350,7 @@ class Stack:
                 self._show(src, line)
             if on_tick is not None:
                 on_tick()
-            if self._ended("companion") or self._ended("plant"):
+            if self._ended("plant") or (until == "mission" and self._ended("companion")):
                 return
         raise LaunchError(f"the run did not end within {timeout_s:.0f} s of wall time")
 
@@ -434,6 +438,7 @@ class RunResult:
     summary: dict[str, Any]
     returncodes: dict[str, int | None]
     out_dir: Path
+    lines: dict[str, list[str]] = field(default_factory=dict)
 
 
 def run(
@@ -450,6 +455,7 @@ def run(
     wall_timeout_s: float | None = None,
     during: Callable[[Stack], None] | None = None,
     offboard_via: Callable[[int], int] | None = None,
+    until: str = "mission",
 ) -> RunResult:
     """One whole run; refuses an infeasible pose before anything starts (ModelError)."""
     pose = desired_pose(scenario)  # raises before flight
@@ -500,6 +506,7 @@ def run(
             )
         if recorder is not None:
             recorder.flush()
+        stack.phase = phase[0]
         if during is not None:
             during(stack)
 
@@ -510,7 +517,7 @@ def run(
             if wall_timeout_s is not None
             else max(120.0, scenario.run.duration_s * (2.0 / speed if realtime else 1.0) + 120.0)
         )
-        stack.wait(limit, on_tick=pump)
+        stack.wait(limit, on_tick=pump, until=until)
     finally:
         # the companion may still be landing when the plant ends; give it a moment
         comp = stack.programs.get("companion")
@@ -537,7 +544,7 @@ def run(
     summary["returncodes"] = codes
     summary["force_model_n"] = float(pose.force_n)
     (out / "summary.json").write_text(json.dumps(json_safe(summary), indent=2) + "\n")
-    return RunResult(summary, codes, out)
+    return RunResult(summary, codes, out, {n: p.lines for n, p in stack.programs.items()})
 
 
 # ---- command line ---------------------------------------------------------------------------

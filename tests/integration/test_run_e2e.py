@@ -1,0 +1,158 @@
+"""Whole runs: plant + simulated autopilot + companion as three processes on loopback (issue 6).
+
+Each run is a full-lockstep `udt-sitl run` (udt_sitl.launcher.run). The bounds are the issue's
+acceptance bounds: steady-state contact force within 2 % of f_E^d, thrust within 3 % of T_sum^d,
+settle within 3 s, no lost contact, no slide over 2 cm.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from firmware_interface.scenario import load_case
+from udt_sitl.launcher import apply_overrides, run
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+FORCE_TOL = 0.02  # issue 6: steady-state contact force within 2 % of f_E^d
+THRUST_TOL = 0.03  # issue 6: thrust within 3 % of T_sum^d
+SETTLE_MAX_S = 3.0  # issue 6
+SLIDE_MAX_M = 0.02  # issue 6
+
+
+def check_interaction(sm: dict[str, Any]) -> None:
+    assert sm["mission_ok"], (
+        f"mission failed: final phase {sm['final_phase']}, codes {sm['returncodes']}"
+    )
+    fd, td = sm["force_desired_n"], sm["thrust_desired_n"]
+    assert abs(sm["force_true_ss_n"] - fd) <= FORCE_TOL * fd, sm
+    assert abs(sm["thrust_ss_n"] - td) <= THRUST_TOL * td, sm
+    assert sm["settle_time_s"] is not None and sm["settle_time_s"] <= SETTLE_MAX_S, sm
+    assert sm["contact_lost"] is False, sm
+    assert sm["slide_m"] <= SLIDE_MAX_M, sm
+
+
+@pytest.mark.parametrize("case", [1, 2, 3, 4, 5, 6])
+def test_paper_case_closed_loop(case: int, tmp_path: Path) -> None:
+    res = run(load_case(case), tmp_path / f"case{case}")
+    sm = res.summary
+    check_interaction(sm)
+    # The observer feeding the force loop, against the plant's true contact force (issue 5):
+    # steady state within 0.05 N, RMS over the contact phase within 0.1 N.
+    assert abs(sm["force_est_ss_n"] - sm["force_true_ss_n"]) <= 0.05
+    assert sm["observer_rms_n"] <= 0.1
+    assert (tmp_path / f"case{case}" / "summary.json").is_file()
+    assert (tmp_path / f"case{case}" / "recording.rrd").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    ("beta", "roll", "force"),
+    [
+        (45.0, 12.0, None),  # positive beta (k_s = +1), not in the paper's table
+        (-75.0, None, 2.2),  # a force request: roll and joint from the model's inverse
+        (20.0, None, 1.0),  # a shallow ceiling-like surface, positive
+    ],
+)
+def test_other_feasible_poses(
+    beta: float, roll: float | None, force: float | None, tmp_path: Path
+) -> None:
+    s = apply_overrides(load_case(3), beta_deg=beta, roll_deg=roll, force_n=force)
+    check_interaction(run(s, tmp_path / "run").summary)
+
+
+def test_same_seed_same_run(tmp_path: Path) -> None:
+    s = apply_overrides(load_case(4), seed=11)
+    a = run(s, tmp_path / "a", record=False).summary
+    b = run(s, tmp_path / "b", record=False).summary
+    skip = {"wall_time_s", "rtf", "recording", "returncodes"}
+    assert {k: v for k, v in a.items() if k not in skip} == {
+        k: v for k, v in b.items() if k not in skip
+    }
+
+
+def test_infeasible_pose_refused_before_flight(tmp_path: Path) -> None:
+    # beta0 = 10 deg and 30 N need sin(beta0)/sin(alpha0) far above the 3.2 the rotors allow.
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "udt_sitl.cli",
+            "run",
+            "--case",
+            "3",
+            "--beta-deg",
+            "-10",
+            "--force-n",
+            "30",
+            "--out",
+            str(tmp_path / "x"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert p.returncode == 2
+    assert "thrust" in p.stderr.strip().splitlines()[-1]
+    assert not (tmp_path / "x" / "plant.jsonl").exists()  # nothing was started
+
+
+def test_cli_json_summary_keys(tmp_path: Path) -> None:
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "udt_sitl.cli",
+            "run",
+            "--case",
+            "5",
+            "--seed",
+            "3",
+            "--out",
+            str(tmp_path / "r"),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        check=False,
+    )
+    assert p.returncode == 0, p.stderr[-2000:]
+    sm = json.loads(p.stdout.strip().splitlines()[-1])
+    for key in (
+        "case",
+        "beta_deg",
+        "roll_deg_desired",
+        "alpha_deg_desired",
+        "force_desired_n",
+        "thrust_desired_n",
+        "force_true_ss_n",
+        "force_est_ss_n",
+        "thrust_ss_n",
+        "roll_ss_deg",
+        "settle_time_s",
+        "contact_lost",
+        "slide_m",
+        "observer_rms_n",
+        "mission_ok",
+        "sim_time_s",
+        "wall_time_s",
+        "rtf",
+        "recording",
+    ):
+        assert key in sm, key
+    assert sm["case"] == 5 and sm["mission_ok"] is True
+    assert (
+        json.loads((tmp_path / "r" / "summary.json").read_text())["force_true_ss_n"]
+        == sm["force_true_ss_n"]
+    )
+    # progress on the terminal: the phase, sim time and real-time factor
+    assert "phase" in p.stderr and "rtf" in p.stderr
+    assert math.isfinite(sm["rtf"]) and sm["rtf"] > 0
