@@ -79,6 +79,7 @@ _IFLAG_SIGNED = 0x01
 # A new signed stream may be at most one minute behind our own timestamp (10 us units).
 _NEW_STREAM_WINDOW = 60 * 100_000
 
+_HDR_V2 = struct.Struct("<BBBBBBBHB")  # stx, len, incompat, compat, seq, sys, comp, id lo/hi
 _HDR9 = struct.Struct("<BBBBBBHB")  # header after STX: len, incompat, compat, seq, sys, comp, id
 _UDP_RCVBUF = 4 * 1024 * 1024  # large enough for a burst of several thousand datagrams
 _MAX_DATAGRAM = 65535
@@ -906,38 +907,45 @@ class Link:
         quiet = -1  # failures starting before this index belong to an already counted one
         key = self._key
         last_seq = self._last_seq
+        plans = _DECODE_PLANS
+        unpack_v2 = _HDR_V2.unpack_from
+        crc16 = _mcrf4xx
+        n_ok = 0
         while i < n:
             b0 = buf[i]
-            if b0 != _STX_V2 and b0 != _STX_V1:
+            if b0 == _STX_V2 and n - i >= _HEADER_V2:
+                # The common case first: one unpack_from for the whole MAVLink 2 header.
+                _, mlen, iflags, _, seq, sysid, compid, id_lo, id_hi = unpack_v2(buf, i)
+                if iflags & ~_IFLAG_SIGNED:
+                    if i >= quiet:
+                        c.malformed += 1
+                        quiet = i + 12 + mlen
+                    i += 1
+                    continue
+                hlen = _HEADER_V2
+                total = 12 + mlen + (_SIG_LEN if iflags else 0)
+                msgid = id_lo | (id_hi << 16)
+            elif b0 == _STX_V1 and n - i >= _HEADER_V1:
+                mlen = buf[i + 1]
+                seq = buf[i + 2]
+                sysid = buf[i + 3]
+                compid = buf[i + 4]
+                msgid = buf[i + 5]
+                iflags = 0
+                hlen = _HEADER_V1
+                total = 8 + mlen
+            elif b0 != _STX_V2 and b0 != _STX_V1:
                 j = _find_stx(buf, i)
                 if i >= quiet:
                     c.malformed += 1
                 if j < 0:
-                    return n
+                    i = n
+                    break
                 i = j
                 continue
-            if b0 == _STX_V2:
-                if n - i >= _HEADER_V2:
-                    mlen = buf[i + 1]
-                    iflags = buf[i + 2]
-                    if iflags & ~_IFLAG_SIGNED:
-                        if i >= quiet:
-                            c.malformed += 1
-                            quiet = i + 12 + mlen
-                        i += 1
-                        continue
-                    hlen = _HEADER_V2
-                    total = 12 + mlen + (_SIG_LEN if iflags else 0)
-                else:
-                    total = 0
-            elif n - i >= _HEADER_V1:
-                mlen = buf[i + 1]
-                iflags = 0
-                hlen = _HEADER_V1
-                total = 8 + mlen
             else:
-                total = 0
-            if total == 0 or n - i < total:
+                total = n + 1  # a marker with an incomplete header
+            if n - i < total:
                 if not final:
                     break  # the rest of the frame is still on its way
                 # Truncated frame in a datagram: nothing can complete it. Resync after the
@@ -947,10 +955,7 @@ class Link:
                     quiet = n
                 i += 1
                 continue
-            msgid = (
-                buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16) if hlen == 10 else buf[i + 5]
-            )
-            plan = _DECODE_PLANS.get(msgid) or _decode_plan(msgid)
+            plan = plans.get(msgid) or _decode_plan(msgid)
             if plan is None:
                 if i >= quiet:
                     c.unknown_id += 1
@@ -958,7 +963,7 @@ class Link:
                 i += 1
                 continue
             crc_pos = i + hlen + mlen
-            crc = _mcrf4xx(plan.crc_extra, _mcrf4xx(buf[i + 1 : crc_pos], 0xFFFF))
+            crc = crc16(plan.crc_extra, crc16(buf[i + 1 : crc_pos], 0xFFFF))
             if crc != buf[crc_pos] | (buf[crc_pos + 1] << 8):
                 if i >= quiet:
                     c.bad_crc += 1
@@ -966,14 +971,6 @@ class Link:
                 i += 1
                 continue
             # A frame with a valid CRC: from here on it is consumed whole.
-            if b0 == _STX_V2:
-                seq = buf[i + 4]
-                sysid = buf[i + 5]
-                compid = buf[i + 6]
-            else:
-                seq = buf[i + 2]
-                sysid = buf[i + 3]
-                compid = buf[i + 4]
             signed_ok = False
             if key is not None:
                 if iflags:
@@ -1010,21 +1007,28 @@ class Link:
                 i += total
                 quiet = i
                 continue
-            m._header = mavlink2.MAVLink_header(msgid, iflags, 0, mlen, seq, sysid, compid)
+            # The constructor made a header with only msgId; fill in the wire fields.
+            h = m._header
+            h.incompat_flags = iflags
+            h.mlen = mlen
+            h.seq = seq
+            h.srcSystem = sysid
+            h.srcComponent = compid
             m._crc = crc
             if signed_ok:
                 m._signed = True
                 m._link_id = buf[crc_pos + 2]
-            m._msgbuf = buf[i : i + total]
+            m._msgbuf = buf if total == n else buf[i : i + total]
             out.append(m)
-            c.received += 1
+            n_ok += 1
             # Sequence gaps per sender = frames lost on the way (as mavutil counts mav_loss).
             src = (sysid << 8) | compid
             prev = last_seq.get(src)
-            if prev is not None:
+            if prev is not None and seq != (prev + 1) & 0xFF:
                 c.dropped += (seq - prev - 1) & 0xFF
             last_seq[src] = seq
             i += total
+        c.received += n_ok
         return i
 
     def _check_signature(
