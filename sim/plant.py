@@ -1,0 +1,449 @@
+"""The plant: quadrotor + 1-DoF arm + work surface in PyBullet, with sensors and ground truth.
+
+PHYSICS.md ("System", "Ground truth") and PROTOCOLS.md section 1 (sensor units and rates).
+One ``step`` is one sensor period (``scenario.substeps`` physics steps at ``physics.rate_hz``),
+a named pipeline per physics step:
+
+    motor commands -> rotor speeds (first-order lag, up/down constants, limits)
+    -> body wrench (thrust k_f Omega^2 along +Z_B, drag moment k_m Omega^2 about Z_B, linear drag)
+    -> PyBullet (gravity, contacts, joint servo) -> truth -> sensors
+
+Rotors are not bodies: the sum of the four rotor forces applied at their hubs is applied as one
+force and one torque about the base's centre of gravity (the same wrench, two API calls instead
+of eight; ``body_wrench_b`` is the pure function, for observers and tests).
+
+Accelerometer (the choice the brief asks to justify). PyBullet integrates semi-implicitly:
+v_{k+1} = v_k + h M^-1 (f_ext + f_gravity + J^T lambda) with the contact and joint impulses
+lambda solved in the same step, then x_{k+1} = x_k + h v_{k+1}. So the engine's own velocity
+change over a step, divided by h, is exactly the acceleration from *every* force including the
+contact and joint-reaction impulses, and the mean over a sensor period is (v_end - v_start)/T.
+Specific force = R^T (a - g); R is taken (normalised linear interpolation of the quaternion) at
+the period's mean force-evaluation time (the forces of step k act at configuration k), which is
+second-order accurate in omega T and exact at constant attitude. This is not "differencing a
+GPS-like velocity": it is the integrator's own velocity, contact impulses included, verified at
+rest ([0, 0, -g] FRD), in free fall (0) and at hover (``tests/unit/test_plant.py``).
+
+Time: ``time_us`` is the clock of the whole system (integer microseconds); nothing here reads
+the wall clock.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as pb
+
+from firmware_interface.scenario import Scenario, ScenarioError
+from sim.model import WorldIds, load_world, rotor_positions_b
+from sim.sensors import SensorSuite
+
+__all__ = ["Plant", "PlantError", "Truth", "body_wrench_b"]
+
+
+class PlantError(RuntimeError):
+    """The physics engine could not be set up or stepped."""
+
+
+@dataclass(slots=True)
+class Truth:
+    """Ground truth after the last advance. Internal frames: W = NWU, B = FLU, E = end effector.
+
+    Vectors are tuples of floats (cheap to update every tick); ``R_W_B`` gives a numpy matrix.
+    """
+
+    time_us: int = 0
+    pos_w: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    vel_w: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    acc_w: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    quat_w_b: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)  # (w, x, y, z)
+    rot_w_b: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)  # row-major
+    omega_b: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    alpha_b: tuple[float, float, float] = (0.0, 0.0, 0.0)  # angular acceleration, B
+    specific_force_b: tuple[float, float, float] = (0.0, 0.0, 0.0)  # what an ideal IMU reads
+    rotor_omega: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # rad/s, PX4 order
+    thrust_n: float = 0.0
+    joint_rad: float = 0.0
+    joint_rate_rad_s: float = 0.0
+    force_w: tuple[float, float, float] = (0.0, 0.0, 0.0)  # tool on the surface, W
+    force_e: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the same in E; z = f_E
+    contact: int = 0  # number of tool-tip contact points with the surface
+    contact_point_w: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @property
+    def R_W_B(self) -> np.ndarray:
+        return np.array(self.rot_w_b, dtype=float).reshape(3, 3)
+
+    @property
+    def roll_rad(self) -> float:
+        r = self.rot_w_b
+        return math.atan2(r[7], r[8])
+
+    @property
+    def f_e_n(self) -> float:
+        """Pushing force along the tool axis Z_E (the paper's f_E)."""
+        return self.force_e[2]
+
+
+def body_wrench_b(
+    rotor_omega: Sequence[float],
+    rotor_pos_b: Sequence[tuple[float, float, float]],
+    rotor_ccw: Sequence[bool],
+    k_f: float,
+    k_m: float,
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """(force, torque) in B (FLU) about the CoG from the rotor speeds.
+
+    Thrust T_i = k_f Omega_i^2 along +Z_B at r_i gives r_i x T_i e3 = (y_i T_i, -x_i T_i, 0);
+    a counter-clockwise rotor (seen from above) pushes the body clockwise: tau_z = -k_m Omega^2.
+    """
+    fz = tx = ty = tz = 0.0
+    for w, (x, y, _z), ccw in zip(rotor_omega, rotor_pos_b, rotor_ccw, strict=True):
+        t = k_f * w * w
+        fz += t
+        tx += y * t
+        ty -= x * t
+        tz += (-k_m if ccw else k_m) * w * w
+    return (0.0, 0.0, fz), (tx, ty, tz)
+
+
+class Plant:
+    """The simulated vehicle. ``step`` advances one sensor period; ``truth`` and ``sensors`` follow."""
+
+    def __init__(self, scenario: Scenario, rng: np.random.Generator, gui: bool = False) -> None:
+        self.scenario = scenario
+        rate = scenario.physics.rate_hz
+        if abs(1e6 / rate - round(1e6 / rate)) > 1e-9:
+            raise ScenarioError(
+                "physics.rate_hz", rate, "must give a whole number of microseconds per step"
+            )
+        self.dt_s = 1.0 / rate
+        self.dt_us = round(1e6 / rate)
+        self.substeps = scenario.substeps
+        v = scenario.vehicle
+        self._k_f = v.k_f
+        self._k_m = v.k_m
+        self._omega_min = v.omega_min_rad_s
+        self._omega_max = v.omega_max_rad_s
+        self._a_up = 1.0 - math.exp(-self.dt_s / v.tau_up_s) if v.tau_up_s > 0.0 else 1.0
+        self._a_down = 1.0 - math.exp(-self.dt_s / v.tau_down_s) if v.tau_down_s > 0.0 else 1.0
+        self._drag = v.linear_drag_n_per_m_s
+        self.rotor_pos_b = rotor_positions_b(scenario)
+        self.rotor_ccw = v.rotor_ccw
+        a = scenario.arm
+        self._alpha_min = math.radians(a.alpha_min_deg)
+        self._alpha_max = math.radians(a.alpha_max_deg)
+        self._servo_range = math.radians(a.servo_range_deg)
+        self._servo_rate = math.radians(a.servo_rate_max_dps)
+        self._g = scenario.world.gravity_m_s2
+        self._rng = rng
+        self._gui = gui
+        self._client = pb.connect(pb.GUI if gui else pb.DIRECT)
+        if self._client < 0:
+            raise PlantError("could not connect to a PyBullet physics server")
+        sensor_rng, self._spare_rng = rng.spawn(2)
+        self.sensors = SensorSuite(scenario, sensor_rng)
+        self.truth = Truth()
+        self.ids: WorldIds
+        self.reset()
+
+    # ---- lifecycle ----
+    def reset(self) -> None:
+        """Rebuild the world: vehicle at rest on the ground at the origin, rotors stopped, t = 0."""
+        self.ids = load_world(self.scenario, self._client)
+        cid = self._client
+        self._body = self.ids.body
+        self._arm = self.ids.arm_joint
+        self._surface = self.ids.surface
+        self._servo_target = math.nan
+        self.set_servo(0.0)
+        self._omega = [0.0, 0.0, 0.0, 0.0]
+        self._omega_target = [0.0, 0.0, 0.0, 0.0]
+        self.steps = 0
+        self.time_us = 0
+        self.sensors.reset()
+        _pos, orn = pb.getBasePositionAndOrientation(self._body, physicsClientId=cid)
+        self._q_prev = (orn[3], orn[0], orn[1], orn[2])
+        self._v_prev = (0.0, 0.0, 0.0)
+        self._omega_b_prev = (0.0, 0.0, 0.0)
+        self._update_truth(0)
+
+    def place(
+        self,
+        pos_w: Sequence[float],
+        quat_w_b: Sequence[float],
+        joint_rad: float,
+        rotor_omega: Sequence[float] | None = None,
+    ) -> None:
+        """Put the vehicle at rest at a pose (tests, scripted starts); time does not change.
+
+        quat_w_b is (w, x, y, z). The servo target follows the joint angle so it holds there.
+        """
+        cid = self._client
+        w, x, y, z = (float(c) for c in quat_w_b)
+        pb.resetBasePositionAndOrientation(
+            self._body, [float(c) for c in pos_w], [x, y, z, w], physicsClientId=cid
+        )
+        pb.resetBaseVelocity(self._body, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], physicsClientId=cid)
+        pb.resetJointState(self._body, self._arm, float(joint_rad), 0.0, physicsClientId=cid)
+        self._servo_target = math.nan
+        self.set_servo(joint_rad / self._servo_range)
+        if rotor_omega is not None:
+            self._omega = [float(c) for c in rotor_omega]
+            self._omega_target = list(self._omega)
+        self._q_prev = (w, x, y, z)
+        self._v_prev = (0.0, 0.0, 0.0)
+        self._omega_b_prev = (0.0, 0.0, 0.0)
+        self._update_truth(0)
+
+    def tip_position_w(self) -> tuple[float, float, float]:
+        """Centre of the tool-tip sphere in W (from the current joint and base state)."""
+        a = self.scenario.arm
+        r = self.truth.rot_w_b
+        al = self.truth.joint_rad
+        # tip in B: joint offset on +Z_B plus the link along R_x(alpha) e3
+        tb = (0.0, -math.sin(al) * a.length_m, a.joint_offset_m + math.cos(al) * a.length_m)
+        p = self.truth.pos_w
+        return (
+            p[0] + r[0] * tb[0] + r[1] * tb[1] + r[2] * tb[2],
+            p[1] + r[3] * tb[0] + r[4] * tb[1] + r[5] * tb[2],
+            p[2] + r[6] * tb[0] + r[7] * tb[1] + r[8] * tb[2],
+        )
+
+    def close(self) -> None:
+        if self._client >= 0:
+            pb.disconnect(physicsClientId=self._client)
+            self._client = -1
+
+    def __enter__(self) -> Plant:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def client(self) -> int:
+        return self._client
+
+    # ---- commands ----
+    def set_motors(self, motor_cmd: Sequence[float]) -> None:
+        """Commands c in [0, 1], PX4 order; omega = omega_min + c (omega_max - omega_min), c <= 0 stops."""
+        lo, hi = self._omega_min, self._omega_max
+        t = self._omega_target
+        for i in range(4):
+            c = motor_cmd[i]
+            if not c > 0.0:  # also NaN: a disarmed or broken command stops the rotor
+                t[i] = 0.0
+            elif c >= 1.0:
+                t[i] = hi
+            else:
+                t[i] = lo + c * (hi - lo)
+
+    def set_servo(self, servo_cmd: float) -> None:
+        """Servo command in [-1, 1] -> alpha target = cmd * servo_range, clamped to the joint limits."""
+        c = servo_cmd if servo_cmd == servo_cmd else 0.0
+        c = -1.0 if c < -1.0 else (1.0 if c > 1.0 else c)
+        target = min(self._alpha_max, max(self._alpha_min, c * self._servo_range))
+        if target != self._servo_target:
+            self._servo_target = target
+            a = self.scenario.arm
+            pb.setJointMotorControl2(
+                self._body,
+                self._arm,
+                pb.POSITION_CONTROL,
+                targetPosition=target,
+                targetVelocity=0.0,
+                positionGain=a.servo_kp,
+                velocityGain=a.servo_kd,
+                force=a.servo_torque_max_nm,
+                maxVelocity=self._servo_rate,
+                physicsClientId=self._client,
+            )
+
+    # ---- stepping ----
+    def step(self, motor_cmd: Sequence[float], servo_cmd: float) -> None:
+        """Apply the commands and advance one sensor period (``substeps`` physics steps)."""
+        self.set_motors(motor_cmd)
+        self.set_servo(servo_cmd)
+        self.advance(self.substeps)
+
+    def advance(self, n_steps: int) -> None:
+        """Advance n physics steps with the current commands, then update truth and sensors."""
+        if n_steps < 1:
+            raise ValueError(f"advance needs at least one physics step, got {n_steps}")
+        cid = self._client
+        body = self._body
+        apply_force = pb.applyExternalForce
+        apply_torque = pb.applyExternalTorque
+        step_sim = pb.stepSimulation
+        link_frame = pb.LINK_FRAME
+        origin = (0.0, 0.0, 0.0)
+        kf, km = self._k_f, self._k_m
+        a_up, a_dn = self._a_up, self._a_down
+        w0, w1, w2, w3 = self._omega
+        t0, t1, t2, t3 = self._omega_target
+        (x0, y0, _), (x1, y1, _), (x2, y2, _), (x3, y3, _) = self.rotor_pos_b
+        s0, s1, s2, s3 = (-km if ccw else km for ccw in self.rotor_ccw)
+        fx = fy = fzd = 0.0
+        if self._drag > 0.0:
+            # linear drag from the last truth (held over the period): R^T (-c v_W)
+            r = self.truth.rot_w_b
+            vx, vy, vz = self.truth.vel_w
+            c = -self._drag
+            fx = c * (r[0] * vx + r[3] * vy + r[6] * vz)
+            fy = c * (r[1] * vx + r[4] * vy + r[7] * vz)
+            fzd = c * (r[2] * vx + r[5] * vy + r[8] * vz)
+        for _ in range(n_steps):
+            w0 += (t0 - w0) * (a_up if t0 > w0 else a_dn)
+            w1 += (t1 - w1) * (a_up if t1 > w1 else a_dn)
+            w2 += (t2 - w2) * (a_up if t2 > w2 else a_dn)
+            w3 += (t3 - w3) * (a_up if t3 > w3 else a_dn)
+            q0, q1, q2, q3 = w0 * w0, w1 * w1, w2 * w2, w3 * w3
+            T0, T1, T2, T3 = kf * q0, kf * q1, kf * q2, kf * q3
+            apply_force(
+                body, -1, (fx, fy, T0 + T1 + T2 + T3 + fzd), origin, link_frame, physicsClientId=cid
+            )
+            apply_torque(
+                body,
+                -1,
+                (
+                    y0 * T0 + y1 * T1 + y2 * T2 + y3 * T3,
+                    -(x0 * T0 + x1 * T1 + x2 * T2 + x3 * T3),
+                    s0 * q0 + s1 * q1 + s2 * q2 + s3 * q3,
+                ),
+                link_frame,
+                physicsClientId=cid,
+            )
+            step_sim(physicsClientId=cid)
+        self._omega = [w0, w1, w2, w3]
+        self.steps += n_steps
+        self.time_us = self.steps * self.dt_us
+        self._update_truth(n_steps)
+
+    def _update_truth(self, n_steps: int) -> None:
+        cid = self._client
+        body = self._body
+        tr = self.truth
+        pos, orn = pb.getBasePositionAndOrientation(body, physicsClientId=cid)
+        vel, omw = pb.getBaseVelocity(body, physicsClientId=cid)
+        joint = pb.getJointState(body, self._arm, physicsClientId=cid)
+        qx, qy, qz, qw = orn
+        r = _rot(qw, qx, qy, qz)
+        ob = (
+            r[0] * omw[0] + r[3] * omw[1] + r[6] * omw[2],
+            r[1] * omw[0] + r[4] * omw[1] + r[7] * omw[2],
+            r[2] * omw[0] + r[5] * omw[1] + r[8] * omw[2],
+        )
+        g = self._g
+        if n_steps > 0:
+            inv_t = 1.0 / (n_steps * self.dt_s)
+            vp = self._v_prev
+            acc = ((vel[0] - vp[0]) * inv_t, (vel[1] - vp[1]) * inv_t, (vel[2] - vp[2]) * inv_t)
+            op = self._omega_b_prev
+            tr.alpha_b = ((ob[0] - op[0]) * inv_t, (ob[1] - op[1]) * inv_t, (ob[2] - op[2]) * inv_t)
+            # the attitude at the period's mean force-evaluation time (steps 0..n-1)
+            f = (n_steps - 1) / (2.0 * n_steps)
+            pw, px, py, pz = self._q_prev
+            if pw * qw + px * qx + py * qy + pz * qz < 0.0:
+                pw, px, py, pz = -pw, -px, -py, -pz
+            mw = pw + f * (qw - pw)
+            mx = px + f * (qx - px)
+            my = py + f * (qy - py)
+            mz = pz + f * (qz - pz)
+            rm = _rot(mw, mx, my, mz) if f > 0.0 else _rot(pw, px, py, pz)
+        else:
+            acc = (0.0, 0.0, 0.0)
+            tr.alpha_b = (0.0, 0.0, 0.0)
+            rm = r
+        sx, sy, sz = acc[0], acc[1], acc[2] + g  # a - g_W with g_W = (0, 0, -g)
+        tr.specific_force_b = (
+            rm[0] * sx + rm[3] * sy + rm[6] * sz,
+            rm[1] * sx + rm[4] * sy + rm[7] * sz,
+            rm[2] * sx + rm[5] * sy + rm[8] * sz,
+        )
+        self._v_prev = vel
+        self._q_prev = (qw, qx, qy, qz)
+        self._omega_b_prev = ob
+        tr.time_us = self.time_us
+        tr.pos_w = pos
+        tr.vel_w = vel
+        tr.acc_w = acc
+        tr.quat_w_b = (qw, qx, qy, qz)
+        tr.rot_w_b = r
+        tr.omega_b = ob
+        w = self._omega
+        tr.rotor_omega = (w[0], w[1], w[2], w[3])
+        tr.thrust_n = self._k_f * (w[0] * w[0] + w[1] * w[1] + w[2] * w[2] + w[3] * w[3])
+        alpha = joint[0]
+        tr.joint_rad = alpha
+        tr.joint_rate_rad_s = joint[1]
+        self._contact(r, alpha)
+        self.sensors.update(
+            self.time_us,
+            n_steps * self.dt_s if n_steps > 0 else self.substeps * self.dt_s,
+            pos,
+            vel,
+            r,
+            tr.quat_w_b,
+            tr.specific_force_b,
+            ob,
+        )
+
+    def _contact(self, r: tuple[float, ...], alpha: float) -> None:
+        """Contact wrench the tool tip exerts on the surface, from the last physics step.
+
+        Queried as (A = surface, B = vehicle arm link): PyBullet's contactNormalOnB points from B
+        towards A, and normalForce * contactNormalOnB is the force on A, i.e. on the surface.
+        The lateral friction pairs have the opposite sense: f1 * dir1 + f2 * dir2 is the force on
+        B, so the surface gets minus that (both checked in ``tests/unit/test_plant_contact.py``:
+        a tip sliding down a wall drags the wall down).
+        """
+        tr = self.truth
+        cps = pb.getContactPoints(
+            self._surface, self._body, -1, self._arm, physicsClientId=self._client
+        )
+        if not cps:
+            tr.force_w = (0.0, 0.0, 0.0)
+            tr.force_e = (0.0, 0.0, 0.0)
+            tr.contact = 0
+            return
+        fx = fy = fz = px = py = pz = 0.0
+        for c in cps:
+            n, fn = c[7], c[9]
+            f1, d1, f2, d2 = c[10], c[11], c[12], c[13]
+            fx += fn * n[0] - f1 * d1[0] - f2 * d2[0]
+            fy += fn * n[1] - f1 * d1[1] - f2 * d2[1]
+            fz += fn * n[2] - f1 * d1[2] - f2 * d2[2]
+            p = c[5]  # on the surface (A)
+            px += p[0]
+            py += p[1]
+            pz += p[2]
+        k = len(cps)
+        tr.contact = k
+        tr.contact_point_w = (px / k, py / k, pz / k)
+        tr.force_w = (fx, fy, fz)
+        # E = B rotated by alpha about X_B: f_E = R_x(alpha)^T R^T f_W
+        bx = r[0] * fx + r[3] * fy + r[6] * fz
+        by = r[1] * fx + r[4] * fy + r[7] * fz
+        bz = r[2] * fx + r[5] * fy + r[8] * fz
+        ca, sa = math.cos(alpha), math.sin(alpha)
+        tr.force_e = (bx, ca * by + sa * bz, -sa * by + ca * bz)
+
+
+def _rot(w: float, x: float, y: float, z: float) -> tuple[float, ...]:
+    """Row-major rotation matrix of a quaternion (normalised here)."""
+    n = w * w + x * x + y * y + z * z
+    s = 2.0 / n if n > 0.0 else 0.0
+    return (
+        1.0 - s * (y * y + z * z),
+        s * (x * y - w * z),
+        s * (x * z + w * y),
+        s * (x * y + w * z),
+        1.0 - s * (x * x + z * z),
+        s * (y * z - w * x),
+        s * (x * z - w * y),
+        s * (y * z + w * x),
+        1.0 - s * (x * x + y * y),
+    )

@@ -1,0 +1,186 @@
+"""The plant's physics (sim.plant): accelerometer at rest / free fall / hover, rotor geometry and
+spin signs, motor lag, servo, surface placement (PHYSICS.md, PROTOCOLS.md section 1)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from firmware_interface.scenario import Scenario, load_case
+from sim.model import rotor_positions_b
+from sim.plant import Plant, body_wrench_b
+
+G = 9.80665
+
+
+def _scenario(**over: object) -> Scenario:
+    base = {"sensors.noise": False, "sensors.bias": False}
+    base.update(over)
+    return load_case(3).override(base)
+
+
+@pytest.fixture
+def plant() -> Plant:
+    p = Plant(_scenario(), np.random.default_rng(7))
+    yield p
+    p.close()
+
+
+def _hover_omega(sc: Scenario) -> float:
+    return math.sqrt(sc.mass_total_kg * sc.world.gravity_m_s2 / (4.0 * sc.vehicle.k_f))
+
+
+def test_time_advances_one_sensor_period_per_step(plant: Plant) -> None:
+    # PROTOCOLS.md section 1: one HIL_SENSOR period (4000 us at 250 Hz) per lockstep step,
+    # made of scenario.substeps physics steps at 1 kHz.
+    assert plant.substeps == 4 and plant.time_us == 0
+    plant.step([0.0] * 4, 0.0)
+    assert plant.time_us == 4000 and plant.truth.time_us == 4000 and plant.steps == 4
+
+
+def test_accelerometer_at_rest_reads_minus_g_frd(plant: Plant) -> None:
+    for _ in range(100):
+        plant.step([0.0] * 4, 0.0)
+    tr = plant.truth
+    # resting on the ground box: the contact force is all that holds it; tolerance 1e-4 m/s^2
+    # covers the solver's residual penetration correction (observed ~1e-6)
+    np.testing.assert_allclose(plant.sensors.accel_frd, [0.0, 0.0, -G], atol=1e-4)
+    np.testing.assert_allclose(tr.pos_w[2], 0.03, atol=1e-3)  # body half-height, resting level
+    assert tr.contact == 0
+
+
+def test_accelerometer_in_free_fall_reads_zero(plant: Plant) -> None:
+    plant.place([0.0, 0.0, 20.0], [1.0, 0.0, 0.0, 0.0], 0.0)
+    for _ in range(50):
+        plant.step([0.0] * 4, 0.0)
+    # nothing but gravity acts: exact up to float rounding of v differences (1e-9 m/s^2)
+    np.testing.assert_allclose(plant.sensors.accel_frd, [0.0, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(plant.truth.acc_w, [0.0, 0.0, -G], atol=1e-9)
+    assert plant.truth.vel_w[2] == pytest.approx(-G * 0.2, rel=1e-9)  # 50 ticks = 0.2 s
+
+
+def test_hover_thrust_equals_weight_and_no_acceleration(plant: Plant) -> None:
+    sc = plant.scenario
+    w_h = _hover_omega(sc)
+    c = (w_h - sc.vehicle.omega_min_rad_s) / (
+        sc.vehicle.omega_max_rad_s - sc.vehicle.omega_min_rad_s
+    )
+    plant.place([0.0, 0.0, 2.0], [1.0, 0.0, 0.0, 0.0], 0.0, [w_h] * 4)
+    for _ in range(250):
+        plant.step([c] * 4, 0.0)
+    tr = plant.truth
+    weight = sc.mass_total_kg * G
+    assert tr.thrust_n == pytest.approx(weight, rel=1e-12)  # command inverts k_f Omega^2 exactly
+    # balanced: only float rounding accelerates it (1e-9 m/s^2) over one second
+    np.testing.assert_allclose(tr.acc_w, [0.0, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(tr.pos_w, [0.0, 0.0, 2.0], atol=1e-9)
+    np.testing.assert_allclose(plant.sensors.accel_frd, [0.0, 0.0, -G], atol=1e-9)
+
+
+def test_rotor_positions_follow_px4_quad_x() -> None:
+    pos = np.array(rotor_positions_b(load_case(1)))
+    a = 0.17 / math.sqrt(2.0)
+    # PROTOCOLS.md: M1 front-right, M2 rear-left, M3 front-left, M4 rear-right (FLU: right = -y)
+    np.testing.assert_allclose(pos[:, :2], [[a, -a], [-a, a], [a, a], [-a, -a]], atol=1e-12)
+
+
+def test_body_wrench_signs() -> None:
+    sc = load_case(1)
+    pos = rotor_positions_b(sc)
+    kf, km = sc.vehicle.k_f, sc.vehicle.k_m
+    # faster CCW rotors (M1, M2) push the body clockwise seen from above: tau_z < 0 in FLU
+    _, tau = body_wrench_b([500.0, 500.0, 400.0, 400.0], pos, sc.vehicle.rotor_ccw, kf, km)
+    assert tau[2] == pytest.approx(-km * 2 * (500.0**2 - 400.0**2), rel=1e-12)
+    # faster right-side rotors (M1, M4) lift the right side: negative roll about +X_FLU
+    f, tau = body_wrench_b([500.0, 400.0, 400.0, 500.0], pos, sc.vehicle.rotor_ccw, kf, km)
+    assert (
+        tau[0] < 0.0
+        and abs(tau[1]) < 1e-12
+        and f[2] == pytest.approx(kf * 2 * (500.0**2 + 400.0**2))
+    )
+
+
+def test_plant_yaw_and_roll_respond_with_the_right_sign(plant: Plant) -> None:
+    sc = plant.scenario
+    w_h = _hover_omega(sc)
+    c = w_h / sc.vehicle.omega_max_rad_s
+    plant.place([0.0, 0.0, 5.0], [1.0, 0.0, 0.0, 0.0], 0.0, [w_h] * 4)
+    for _ in range(10):
+        plant.step([c * 1.1, c * 1.1, c * 0.9, c * 0.9], 0.0)
+    assert plant.truth.omega_b[2] < -0.01  # CCW rotors faster: clockwise from above
+    plant.place([0.0, 0.0, 5.0], [1.0, 0.0, 0.0, 0.0], 0.0, [w_h] * 4)
+    for _ in range(10):
+        plant.step([c * 1.05, c * 0.95, c * 0.95, c * 1.05], 0.0)
+    assert plant.truth.omega_b[0] < -0.01  # right side up: negative roll
+
+
+def test_motor_lag_first_order_up_and_down(plant: Plant) -> None:
+    sc = plant.scenario
+    w_max = sc.vehicle.omega_max_rad_s
+    plant.place([0.0, 0.0, 50.0], [1.0, 0.0, 0.0, 0.0], 0.0)
+    plant.step([0.5] * 4, 0.0)  # 4 ms of lag towards 419 rad/s with tau_up = 12.5 ms
+    expect = 0.5 * w_max * (1.0 - (1.0 - (1.0 - math.exp(-0.001 / 0.0125))) ** 4)
+    assert plant.truth.rotor_omega[0] == pytest.approx(expect, rel=1e-12)
+    w0 = plant.truth.rotor_omega[0]
+    plant.step([0.0] * 4, 0.0)  # spin down with tau_down = 25 ms: disarmed zeros stop the rotors
+    assert plant.truth.rotor_omega[0] == pytest.approx(w0 * math.exp(-0.004 / 0.025), rel=1e-12)
+    plant.step([2.0, float("nan"), -1.0, 1.0], 0.0)  # limits: saturate, NaN and negative stop
+    tr = plant.truth.rotor_omega
+    assert tr[0] == pytest.approx(tr[3]) and tr[1] < w0 and tr[2] < w0
+
+
+def test_servo_tracks_command_within_limits(plant: Plant) -> None:
+    plant.place([0.0, 0.0, 50.0], [1.0, 0.0, 0.0, 0.0], 0.0)
+    for _ in range(250):  # 1 s, in free fall (no gravity torque on the link)
+        plant.step([0.0] * 4, -0.5)
+    # servo_range 90 deg: -0.5 -> -45 deg; the position loop settles to 1e-3 rad within 1 s
+    assert plant.truth.joint_rad == pytest.approx(math.radians(-45.0), abs=1e-3)
+    plant.place([0.0, 0.0, 50.0], [1.0, 0.0, 0.0, 0.0], 0.0)
+    rates = []
+    for _ in range(25):
+        plant.step([0.0] * 4, 1.0)
+        rates.append(plant.truth.joint_rate_rad_s)
+    # the slew rate limit (180 deg/s) caps the joint speed (0.5 % for the motor's constraint slack)
+    assert max(abs(r) for r in rates) <= math.radians(180.0) * 1.005
+
+
+@pytest.mark.parametrize("beta", [-90.0, -60.0, -30.0, -5.0, 0.0, 5.0, 30.0, 60.0, 90.0])
+def test_take_off_point_is_on_the_vehicle_side(beta: float) -> None:
+    sc = _scenario(**{"surface.beta_deg": beta})
+    s = sc.surface
+    n, p = np.array(s.normal_w), np.array(s.point_w)
+    # the vehicle (origin, with the arm up to 0.6 m) must be below the surface plane: n.(x - p) < 0
+    for x in ([0.0, 0.0, 0.0], [0.0, 0.0, 0.6]):
+        assert float(n @ (np.array(x) - p)) < -0.2
+    plant = Plant(sc, np.random.default_rng(0))
+    try:
+        for _ in range(25):
+            plant.step([0.0] * 4, 0.0)
+        assert plant.truth.contact == 0  # the tool does not start in contact
+        assert plant.truth.pos_w[2] == pytest.approx(0.03, abs=1e-3)
+    finally:
+        plant.close()
+
+
+def test_same_seed_same_sensors_and_reset_restarts() -> None:
+    sc = load_case(3)
+    a, b = Plant(sc, np.random.default_rng(5)), Plant(sc, np.random.default_rng(5))
+    try:
+        for _ in range(30):
+            a.step([0.3] * 4, 0.1)
+            b.step([0.3] * 4, 0.1)
+        assert (
+            a.sensors.accel_frd == b.sensors.accel_frd and a.sensors.gyro_frd == b.sensors.gyro_frd
+        )
+        c = Plant(sc, np.random.default_rng(6))
+        c.step([0.3] * 4, 0.1)
+        assert c.sensors.imu.accel_bias != a.sensors.imu.accel_bias  # another seed, other noise
+        c.close()
+        a.reset()
+        assert a.time_us == 0 and a.truth.rotor_omega == (0.0, 0.0, 0.0, 0.0)
+        assert a.truth.pos_w[2] == pytest.approx(0.03, abs=1e-3)
+    finally:
+        a.close()
+        b.close()
