@@ -1,0 +1,277 @@
+"""The mission state machine: planning refusals, and whole missions against a toy plant.
+
+The toy plant is a point mass m_t with the commanded attitude (first-order lag) and thrust, a
+tool tip on the commanded joint, and a frictionless spring-damper surface; the "estimate" is
+the true pushing force plus seeded noise. It checks the mission logic and the controller's
+closed-loop signs without the plant, the autopilot or the observer.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from firmware_interface.frames import quat_ned_frd_to_w_b, quat_to_rot
+from firmware_interface.scenario import Scenario, load_case
+from udt_sitl import model
+from udt_sitl.mission import Mission, MissionPlanError, Phase, Request, Telemetry, plan_mission
+from udt_sitl.observer import rot_x
+
+E3 = np.array([0.0, 0.0, 1.0])
+
+
+class ToyWorld:
+    """Point-mass vehicle + rigid arm + spring-damper surface (mu = 0), 4 ms steps."""
+
+    def __init__(self, s: Scenario, rng: np.random.Generator) -> None:
+        self.s = s
+        self.rng = rng
+        self.m = s.mass_total_kg
+        self.g = s.world.gravity_m_s2
+        self.p = np.zeros(3)
+        self.v = np.zeros(3)
+        self.R = np.eye(3)
+        self.T = 0.0
+        self.alpha = 0.0
+        self.alpha_cmd = 0.0
+        self.armed = False
+        self.mode = False
+        self.cal_at: int | None = None
+        self.t_us = 0
+        self.n = np.asarray(s.surface.normal_w)
+        self.point = np.asarray(s.surface.point_w)
+        self.f_e = 0.0
+        self.max_f = 0.0
+
+    def tip(self) -> np.ndarray:
+        a = self.s.arm
+        R_E = self.R @ rot_x(self.alpha)
+        return self.p + self.R @ (a.joint_offset_m * E3) + R_E @ (a.total_reach_m * E3)
+
+    def step(self, q_ned_frd: np.ndarray, thrust_n: float, dt: float = 0.004) -> None:
+        R_cmd = quat_to_rot(quat_ned_frd_to_w_b(q_ned_frd))
+        # Attitude lag 30 ms: a crude stand-in for the autopilot's attitude loop.
+        k = dt / 0.03
+        self.R = self.R + k * (R_cmd - self.R)
+        u, _, vt = np.linalg.svd(self.R)
+        self.R = u @ vt
+        T = thrust_n if self.armed else 0.0
+        self.T += (dt / 0.02) * (T - self.T)
+        # Servo slew at 180 deg/s.
+        da = np.clip(self.alpha_cmd - self.alpha, -math.pi * dt, math.pi * dt)
+        self.alpha += da
+        f = self.T * self.R[:, 2] - self.m * self.g * E3
+        pen = float(self.n @ (self.tip() - self.point))
+        self.f_e = 0.0
+        if pen > 0.0:
+            pen_rate = float(self.n @ self.v)
+            fn = max(0.0, 3000.0 * pen + 30.0 * pen_rate)
+            self.f_e = fn
+            f = f - fn * self.n
+        self.max_f = max(self.max_f, self.f_e)
+        self.v = self.v + dt * f / self.m
+        self.p = self.p + dt * self.v
+        if self.p[2] < 0.0:
+            self.p[2] = 0.0
+            self.v = np.zeros(3)
+        self.t_us += round(dt * 1e6)
+
+    def telemetry(self, est_noise: float = 0.02) -> Telemetry:
+        cal = self.cal_at is not None and self.t_us - self.cal_at >= 2_000_000
+        return Telemetry(
+            self.t_us,
+            self.p.copy(),
+            self.v.copy(),
+            self.R.copy(),
+            armed=self.armed,
+            mode_ok=self.mode,
+            joint_rad=self.alpha,
+            force_n=self.f_e + self.rng.normal(0.0, est_noise),
+            calibrated=cal,
+        )
+
+    def apply(self, req: list[tuple[Request, float]]) -> None:
+        for r, v in req:
+            if r is Request.SET_MODE:
+                self.mode = True
+            elif r is Request.ARM and self.mode:
+                self.armed = True
+            elif r is Request.DISARM:
+                self.armed = False
+            elif r is Request.JOINT:
+                self.alpha_cmd = v
+            elif r is Request.CALIBRATE:
+                self.cal_at = self.t_us
+
+
+def fly(s: Scenario, seconds: float = 90.0, seed: int = 1, hook=None):
+    rng = np.random.default_rng(seed)
+    world = ToyWorld(s, rng)
+    log: list[tuple[int, Phase, str]] = []
+    mission = Mission(s, plan_mission(s), on_transition=lambda t, p, w: log.append((t, p, w)))
+    hold_f: list[float] = []
+    sp = None
+    for k in range(int(seconds / 0.004)):
+        if k % 5 == 0:  # 50 Hz control on a 250 Hz plant
+            tel = world.telemetry()
+            if hook is not None:
+                hook(world, tel, mission)
+            sp, req = mission.step(tel)
+            world.apply(req)
+            if mission.phase is Phase.HOLD:
+                hold_f.append(world.f_e)
+            if mission.done:
+                break
+        assert sp is not None
+        world.step(sp.q_ned_frd, sp.thrust_n)
+    return mission, world, log, np.array(hold_f)
+
+
+def phases(log) -> list[str]:
+    return [p.value for _, p, _ in log]
+
+
+@pytest.mark.parametrize("case", [3, 1])
+def test_toy_mission_reaches_done_with_model_force(case: int) -> None:
+    s = load_case(case).override({"surface.friction": 0.0})
+    mission, world, log, hold_f = fly(s)
+    assert mission.phase is Phase.DONE, log
+    assert phases(log) == [
+        "STREAM",
+        "OFFBOARD",
+        "ARM",
+        "TAKEOFF",
+        "SET_JOINT",
+        "GOTO_APPROACH",
+        "APPROACH",
+        "CONTACT",
+        "INTERACT",
+        "HOLD",
+        "RETREAT",
+        "LAND",
+        "DISARM",
+        "DONE",
+    ]
+    # Every transition carries its sim time (increasing) and a reason.
+    ts = [t for t, _, _ in log]
+    assert ts == sorted(ts) and all(w for _, _, w in log)
+    # The hold force is the model's f_E^d (frictionless: fixed by the roll; 5 % for the
+    # toy's attitude lag and the 3000 N/m spring's dynamics settling within the hold).
+    pose = model.pose_for_roll(
+        s.surface.beta_rad, math.radians(s.mission.roll_deg), s.mass_total_kg * 9.80665
+    )
+    assert hold_f.size > 100
+    assert abs(np.mean(hold_f[len(hold_f) // 2 :]) - float(pose.force_n)) < 0.05 * float(
+        pose.force_n
+    )
+    # No impact spike anywhere near the abort limit.
+    assert world.max_f < s.mission.force_limit_n
+
+
+def test_positive_beta_mission() -> None:
+    s = load_case(3).override(
+        {"surface.beta_deg": 60.0, "mission.roll_deg": 10.0, "surface.friction": 0.0}
+    )
+    mission, world, log, hold_f = fly(s)
+    assert mission.phase is Phase.DONE, log
+    assert world.alpha_cmd > 0.0
+    assert abs(np.mean(hold_f[len(hold_f) // 2 :]) - 1.6895) < 0.1
+
+
+def test_no_contact_aborts_and_lands() -> None:
+    # The surface is 5 m further away than planned: no contact within the timeout.
+    s = load_case(3).override({"mission.contact_timeout_s": 3.0})
+
+    def far(world: ToyWorld, tel: Telemetry, mission: Mission) -> None:
+        world.point = np.asarray(s.surface.point_w) + 5.0 * world.n
+
+    mission, world, log, _ = fly(s, hook=far)
+    assert mission.phase is Phase.ABORTED
+    assert mission.aborted and "no contact" in mission.abort_reason
+    ph = phases(log)
+    assert ph[ph.index("APPROACH") + 1 :] == ["RETREAT", "LAND", "DISARM", "ABORTED"]
+    assert world.p[2] < 0.1 and not world.armed
+
+
+def test_force_over_limit_aborts() -> None:
+    s = load_case(3).override({"surface.friction": 0.0, "mission.force_limit_n": 1.0})
+    mission, _, log, _ = fly(s)
+    assert mission.phase is Phase.ABORTED
+    assert "over the limit" in mission.abort_reason
+    assert "RETREAT" in phases(log)
+
+
+def test_link_lost_aborts() -> None:
+    s = load_case(3).override({"surface.friction": 0.0})
+
+    def cut(world: ToyWorld, tel: Telemetry, mission: Mission) -> None:
+        if world.t_us > 20_000_000:
+            tel.link_ok = False
+
+    mission, _, _, _ = fly(s, hook=cut)
+    assert mission.phase is Phase.ABORTED and "link lost" in mission.abort_reason
+
+
+def test_diverged_estimate_aborts() -> None:
+    s = load_case(3).override({"surface.friction": 0.0})
+
+    def nan(world: ToyWorld, tel: Telemetry, mission: Mission) -> None:
+        if world.t_us > 15_000_000:
+            tel.force_n = float("nan")
+            tel.estimate_ok = False
+
+    mission, _, _, _ = fly(s, hook=nan)
+    assert mission.phase is Phase.ABORTED and "diverged" in mission.abort_reason
+
+
+def test_contact_lost_in_hold_aborts() -> None:
+    s = load_case(3).override({"surface.friction": 0.0})
+
+    def vanish(world: ToyWorld, tel: Telemetry, mission: Mission) -> None:
+        # The estimate drops to zero once the mission holds (tool slipped off the surface).
+        if mission.phase is Phase.HOLD:
+            tel.force_n = 0.0
+
+    mission, _, log, _ = fly(s, hook=vanish)
+    assert mission.phase is Phase.ABORTED and "contact lost" in mission.abort_reason
+    ph = phases(log)
+    assert ph[ph.index("HOLD") + 1 :] == ["RETREAT", "LAND", "DISARM", "ABORTED"]
+
+
+def test_plan_refuses_before_takeoff() -> None:
+    # Thrust beyond the limit: sin(beta0)/sin(alpha0) = sin 90 / sin 2 ~ 29 > 3.2.
+    s = load_case(5).override({"mission.roll_deg": -88.0})
+    with pytest.raises(model.ThrustLimitError):
+        plan_mission(s)
+    s = load_case(3).override({"mission.roll_deg": -59.9})
+    with pytest.raises(model.SingularPoseError):
+        plan_mission(s)
+    s = load_case(3).override({"mission.roll_deg": 10.0})
+    with pytest.raises(model.SignMismatchError):
+        plan_mission(s)
+    s = load_case(3).override({"surface.beta_deg": 0.0})
+    with pytest.raises(model.BetaZeroError):
+        plan_mission(s)
+    s = load_case(3).override({"mission.roll_deg": None})
+    with pytest.raises(MissionPlanError, match="neither"):
+        plan_mission(s)
+
+
+def test_plan_geometry_tip_on_surface() -> None:
+    # With the body at the planned contact position and the desired pose, the tool tip is
+    # exactly at the surface point and the tool axis is the normal (Task 1).
+    s = load_case(3)
+    plan = plan_mission(s)
+    a = s.arm
+    R_B = rot_x(plan.roll_rad)
+    R_E = R_B @ rot_x(plan.alpha_rad)
+    tip = plan.body_contact_w + R_B @ (a.joint_offset_m * E3) + R_E @ (a.total_reach_m * E3)
+    np.testing.assert_allclose(tip, plan.point_w, atol=1e-12)
+    np.testing.assert_allclose(R_E @ E3, plan.normal_w, atol=1e-12)
+    np.testing.assert_allclose(
+        plan.body_contact_w - plan.approach_w,
+        s.mission.approach_standoff_m * plan.normal_w,
+        atol=1e-12,
+    )

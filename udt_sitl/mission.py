@@ -1,0 +1,652 @@
+"""The interaction mission as an explicit state machine on sim time (paper Sec. IV; issue 5).
+
+    WAIT_HEARTBEAT -> STREAM -> OFFBOARD -> ARM -> TAKEOFF -> SET_JOINT -> GOTO_APPROACH
+      -> APPROACH -> CONTACT -> INTERACT -> HOLD -> RETREAT -> LAND -> DISARM -> DONE
+
+Abort paths (link lost, force over ``mission.force_limit_n``, estimate diverging / non-finite,
+contact lost during the interaction, no contact within ``mission.contact_timeout_s``) go
+RETREAT -> LAND -> DISARM -> ABORTED (straight to ABORTED before take-off). Every transition is
+reported with its sim time and the reason through ``on_transition``.
+
+The mission is pure logic: ``Mission.step(Telemetry)`` returns the attitude + thrust setpoint
+and the discrete requests of this control step (mode, arm, disarm, joint, calibration); the node
+(``udt_sitl.offboard``) turns them into MAVLink through the autopilot's dialect. It never reads
+the wall clock: every duration is measured on the autopilot's time stamps.
+
+Control per phase (``udt_sitl.controller``):
+
+* free flight (TAKEOFF .. APPROACH, RETREAT, LAND): the baseline altitude thrust T_base with the
+  free-flight integrator, and tilt from a PD on the horizontal position error towards a moving
+  reference (straight segments at a set speed), yaw 0;
+* APPROACH: the reference moves along +n at ``approach_speed_m_s`` from the approach point and
+  goes ``APPROACH_OVERSHOOT_M`` past the planned contact, so the position loop presses the tool
+  on until the estimated force crosses ``contact_threshold_n`` (the paper's switch);
+* CONTACT: the altitude reference is latched at the contact altitude (the z loop then holds the
+  tangential position, the surface tangent having a z component for beta != 0); the roll ramps
+  from the position loop's value to the desired phi_d while the contact feedforward
+  f_E^d cos(beta0) ramps in (T_1);
+* INTERACT and HOLD: roll phi_d held, T_int = T_1 + u_f / (e3 . R e3) with the force PID on the
+  estimate; x (out of the paper's plane) kept by the pitch loop.
+
+Why the approach does not hold phi_d in free flight: at a fixed roll the thrust has a
+horizontal component T sin(phi) that only the surface can balance, so a vehicle holding phi_d
+off the surface accelerates at g tan(phi_d) (1.7 m/s^2 for 10 deg) into it; the position loop
+keeps the approach speed instead, and the roll goes to phi_d once the surface takes the load.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+from numpy.typing import NDArray
+
+from firmware_interface.scenario import Scenario
+from udt_sitl import model
+from udt_sitl.controller import (
+    ForcePidState,
+    ZIntegrator,
+    attitude_setpoint,
+    force_pid_step,
+    joint_and_roll,
+    normalized_thrust,
+    thrust_baseline,
+    thrust_interaction,
+    thrust_interaction_ff,
+    tilt_factor,
+    tilt_from_position,
+)
+from udt_sitl.observer import rot_x
+
+Vec = NDArray[np.float64]
+
+__all__ = [
+    "Mission",
+    "MissionPlan",
+    "MissionPlanError",
+    "Phase",
+    "Request",
+    "Setpoint",
+    "Telemetry",
+    "plan_mission",
+]
+
+E3 = np.array([0.0, 0.0, 1.0])
+
+#: The approach reference goes this far past the planned contact along n (m): enough that the
+#: position loop pushes the tool on with several times the contact threshold
+#: (m_t xy_kp 0.15 m ~ 0.23 N, plus the damping term at the approach speed).
+APPROACH_OVERSHOOT_M = 0.15
+CLIMB_SPEED_M_S = 0.5
+TRANSIT_SPEED_M_S = 0.4
+LAND_SPEED_M_S = 0.4
+ROLL_RAMP_S = 1.0  # CONTACT: roll from the position loop's value to phi_d
+JOINT_TOL_RAD = math.radians(2.0)
+JOINT_SETTLE_US = 1_000_000  # let the vehicle settle after the joint moved, before calibrating
+JOINT_NO_FEEDBACK_US = 4_000_000  # without ARM_JOINT telemetry, assume the joint got there
+RETRY_US = 1_000_000  # re-send a mode / arm / disarm / joint request this often
+POS_TOL_M = 0.08
+VEL_TOL_M_S = 0.15
+CONTACT_SAMPLES = 3  # consecutive estimates over the threshold (rejects a single noisy sample)
+#: Consecutive estimates over force_limit_n before aborting: a rigid contact resolves the impact
+#: in one physics step (m v / dt ~ 100 N for 1 ms), which one IMU sample may catch; a force that
+#: lasts 60 ms is a real over-force.
+FORCE_LIMIT_SAMPLES = 3
+CONTACT_LOST_US = 500_000  # below half the threshold this long in INTERACT / HOLD = lost
+SETTLE_US = 1_000_000  # INTERACT -> HOLD once the force error stayed small this long
+SETTLE_TIMEOUT_US = 8_000_000
+GOTO_TIMEOUT_US = 30_000_000
+RETREAT_TIMEOUT_US = 15_000_000
+LAND_TIMEOUT_US = 20_000_000
+LANDED_Z_M = 0.06  # above the take-off altitude
+Z_INTEGRATOR_LIMIT_N = 2.0
+
+
+class Phase(StrEnum):
+    WAIT_HEARTBEAT = "WAIT_HEARTBEAT"
+    STREAM = "STREAM"
+    OFFBOARD = "OFFBOARD"
+    ARM = "ARM"
+    TAKEOFF = "TAKEOFF"
+    SET_JOINT = "SET_JOINT"
+    GOTO_APPROACH = "GOTO_APPROACH"
+    APPROACH = "APPROACH"
+    CONTACT = "CONTACT"
+    INTERACT = "INTERACT"
+    HOLD = "HOLD"
+    RETREAT = "RETREAT"
+    LAND = "LAND"
+    DISARM = "DISARM"
+    DONE = "DONE"
+    ABORTED = "ABORTED"
+
+
+FINAL = (Phase.DONE, Phase.ABORTED)
+PRE_FLIGHT = (Phase.WAIT_HEARTBEAT, Phase.STREAM, Phase.OFFBOARD, Phase.ARM)
+IN_CONTACT = (Phase.CONTACT, Phase.INTERACT, Phase.HOLD)
+FORCE_LOOP = (Phase.INTERACT, Phase.HOLD)
+
+
+class MissionPlanError(ValueError):
+    """The scenario's mission cannot be flown (the message says why)."""
+
+
+class Request(StrEnum):
+    SET_MODE = "set_mode"  # enter OFFBOARD (PX4) / GUIDED_NOGPS (ArduPilot)
+    ARM = "arm"
+    DISARM = "disarm"
+    JOINT = "joint"  # value: alpha (rad)
+    CALIBRATE = "calibrate"  # start the observers' hover calibration
+
+
+@dataclass(frozen=True)
+class MissionPlan:
+    """The interaction pose and the approach geometry, fixed before take-off. Frame W (NWU)."""
+
+    beta_rad: float
+    roll_rad: float  # signed, k_s phi0
+    alpha_rad: float  # signed, k_s (beta0 - phi0)
+    force_n: float
+    thrust_n: float
+    normal_w: Vec
+    point_w: Vec
+    body_contact_w: Vec
+    approach_w: Vec
+
+    def describe(self) -> str:
+        return (
+            f"beta {math.degrees(self.beta_rad):.1f} deg, roll {math.degrees(self.roll_rad):.2f} deg, "
+            f"alpha {math.degrees(self.alpha_rad):.2f} deg, f_E^d {self.force_n:.4f} N, "
+            f"T_sum^d {self.thrust_n:.4f} N"
+        )
+
+
+def plan_mission(s: Scenario) -> MissionPlan:
+    """The pose for the requested force or roll (``udt_sitl.model``), and where to fly.
+
+    Raises the model's typed ``ModelError`` (singular, infeasible, over the thrust limit) or
+    ``MissionPlanError`` before anything flies.
+    """
+    m = s.mission
+    beta = s.surface.beta_rad
+    g_t = s.mass_total_kg * s.world.gravity_m_s2
+    t_max = m.max_thrust_fraction * s.vehicle.thrust_max_n
+    if m.force_n is not None:
+        pose = model.pose_for_force(beta, m.force_n, g_t, t_max)
+    elif m.roll_deg is not None:
+        pose = model.pose_for_roll(beta, math.radians(m.roll_deg), g_t, t_max)
+    else:
+        raise MissionPlanError("the scenario gives neither mission.force_n nor mission.roll_deg")
+    alpha, roll = joint_and_roll(beta, abs(float(pose.roll)))
+    a = s.arm
+    if not math.radians(a.alpha_min_deg) <= alpha <= math.radians(a.alpha_max_deg):
+        raise MissionPlanError(
+            f"the pose needs the joint at {math.degrees(alpha):.2f} deg, outside the arm's limits "
+            f"[{a.alpha_min_deg}, {a.alpha_max_deg}] deg"
+        )
+    if abs(math.degrees(alpha)) > a.servo_range_deg:
+        raise MissionPlanError(
+            f"the pose needs the joint at {math.degrees(alpha):.2f} deg, beyond the servo range "
+            f"+-{a.servo_range_deg} deg"
+        )
+    n = np.asarray(s.surface.normal_w, dtype=float)
+    point = np.asarray(s.surface.point_w, dtype=float)
+    # Tip = p_B + R_B (joint_offset e3) + R_E (length + tip_radius) e3 with R_E e3 = n at the
+    # desired pose (Task 1: beta = phi + alpha).
+    body = point - a.total_reach_m * n - rot_x(roll) @ (a.joint_offset_m * E3)
+    approach = body - m.approach_standoff_m * n
+    if approach[2] < m.takeoff_alt_m * 0.5:
+        raise MissionPlanError(
+            f"the approach point {approach.round(3).tolist()} m is too low (z < half the take-off height)"
+        )
+    return MissionPlan(
+        beta, roll, alpha, float(pose.force_n), float(pose.thrust_n), n, point, body, approach
+    )
+
+
+@dataclass
+class Telemetry:
+    """What the mission knows at one control step, internal frames (W = NWU, B = FLU)."""
+
+    t_us: int
+    pos_w: Vec
+    vel_w: Vec
+    R_W_B: NDArray[np.float64]
+    armed: bool = False
+    mode_ok: bool = False  # the autopilot reports the offboard / guided mode
+    link_ok: bool = True  # heartbeat alive on sim time
+    heartbeat_seen: bool = True
+    joint_rad: float | None = None
+    force_n: float = 0.0  # the loop's estimate f_E along Z_E (N)
+    estimate_ok: bool = True
+    calibrated: bool = False
+
+
+@dataclass
+class Setpoint:
+    q_ned_frd: Vec
+    thrust_n: float
+    thrust_norm: float
+    roll_rad: float
+    pitch_rad: float
+    alpha_rad: float
+    force_des_n: float
+
+
+@dataclass
+class _Segment:
+    """A straight reference from p0 to p1 at a speed, started at t0 (sim time)."""
+
+    p0: Vec
+    p1: Vec
+    speed: float
+    t0_us: int
+    length: float = field(init=False)
+    direction: Vec = field(init=False)
+
+    def __post_init__(self) -> None:
+        d = self.p1 - self.p0
+        self.length = float(np.linalg.norm(d))
+        self.direction = d / self.length if self.length > 1e-9 else np.zeros(3)
+
+    def at(self, t_us: int) -> tuple[Vec, Vec, bool]:
+        s = self.speed * max(0, t_us - self.t0_us) * 1e-6
+        if s >= self.length:
+            return self.p1, np.zeros(3), True
+        return self.p0 + s * self.direction, self.speed * self.direction, False
+
+
+TransitionHook = Callable[[int, Phase, str], None]
+
+
+class Mission:
+    """The state machine. ``step`` once per control period; read ``phase``, ``aborted``."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        plan: MissionPlan,
+        autopilot: str = "px4",
+        on_transition: TransitionHook | None = None,
+    ) -> None:
+        self.s = scenario
+        self.plan = plan
+        self.autopilot = autopilot
+        self.c = scenario.companion
+        self.m = scenario.mission
+        self.g = scenario.world.gravity_m_s2
+        self.m_b = scenario.vehicle.mass_body_kg
+        self.m_t = scenario.mass_total_kg
+        self.t_max = scenario.vehicle.thrust_max_n
+        self.tilt_max = math.radians(self.c.tilt_max_deg)
+        self.on_transition = on_transition
+        self.phase = Phase.WAIT_HEARTBEAT
+        self.transitions: list[tuple[int, str, str]] = []
+        self.aborted = False
+        self.abort_reason = ""
+        self._t_phase = 0
+        self._t_last: int | None = None
+        self._t_retry = -(10**12)
+        self._seg: _Segment | None = None
+        self._home: Vec | None = None
+        self._hold_xy: Vec | None = None
+        self._zint = ZIntegrator(self.c.z_ki, Z_INTEGRATOR_LIMIT_N)
+        self._pid = ForcePidState()
+        self._z_contact = 0.0
+        self._x_contact = 0.0
+        self._roll_start = 0.0
+        self._last_roll = 0.0
+        self._over = 0
+        self._over_limit = 0
+        self._t_low: int | None = None
+        self._t_ok: int | None = None
+        self._t_joint_ok: int | None = None
+        self._calib_requested = False
+        self._t_calib = 0
+        self._joint_cmd = 0.0
+        self._landed_since: int | None = None
+        self.contact_t_us: int | None = None
+
+    # -- bookkeeping ---------------------------------------------------------------------------
+
+    @property
+    def done(self) -> bool:
+        return self.phase in FINAL
+
+    def _go(self, t_us: int, phase: Phase, why: str) -> None:
+        self.phase = phase
+        self._t_phase = t_us
+        self._t_retry = -(10**12)
+        self.transitions.append((t_us, phase.value, why))
+        if self.on_transition is not None:
+            self.on_transition(t_us, phase, why)
+
+    def _abort(self, tel: Telemetry, why: str) -> None:
+        if self.aborted or self.done:
+            return
+        self.aborted = True
+        self.abort_reason = why
+        if self.phase in PRE_FLIGHT or not tel.armed:
+            self._go(tel.t_us, Phase.DISARM if tel.armed else Phase.ABORTED, f"abort: {why}")
+        elif self.phase in (Phase.LAND, Phase.DISARM):
+            self.transitions.append(
+                (tel.t_us, self.phase.value, f"abort: {why} (already {self.phase})")
+            )
+        else:
+            self._start_retreat(tel, f"abort: {why}")
+
+    def _retry(self, t_us: int) -> bool:
+        if t_us - self._t_retry >= RETRY_US:
+            self._t_retry = t_us
+            return True
+        return False
+
+    def _elapsed(self, t_us: int) -> int:
+        return t_us - self._t_phase
+
+    # -- control laws --------------------------------------------------------------------------
+
+    def _free_flight(
+        self, tel: Telemetry, ref: Vec, vref: Vec, dt: float
+    ) -> tuple[float, float, float]:
+        c = self.c
+        roll, pitch = tilt_from_position(
+            ref - tel.pos_w, vref - tel.vel_w, np.zeros(3), c.xy_kp, c.xy_kd, self.g, self.tilt_max
+        )
+        z_err = float(ref[2] - tel.pos_w[2])
+        integ = self._zint.step(z_err, dt) if tel.armed else self._zint.value_n
+        T = thrust_baseline(
+            float(tel.pos_w[2]),
+            float(tel.vel_w[2]),
+            float(ref[2]),
+            float(vref[2]),
+            0.0,
+            tilt_factor(tel.R_W_B),
+            self.m_b,
+            self.m_t,
+            self.g,
+            c.z_kp,
+            c.z_kd,
+            integ,
+        )
+        return T, roll, pitch
+
+    def _pitch_hold_x(self, tel: Telemetry) -> float:
+        c = self.c
+        _, pitch = tilt_from_position(
+            np.array([self._x_contact - tel.pos_w[0], 0.0, 0.0]),
+            np.array([-tel.vel_w[0], 0.0, 0.0]),
+            np.zeros(3),
+            c.xy_kp,
+            c.xy_kd,
+            self.g,
+            self.tilt_max,
+        )
+        return pitch
+
+    def _contact_thrust(self, tel: Telemetry, ff_fraction: float) -> float:
+        c = self.c
+        return thrust_interaction_ff(
+            float(tel.pos_w[2]),
+            float(tel.vel_w[2]),
+            self._z_contact,
+            0.0,
+            0.0,
+            tilt_factor(tel.R_W_B),
+            self.m_b,
+            self.m_t,
+            self.g,
+            c.z_kp,
+            c.z_kd,
+            ff_fraction * self.plan.force_n,
+            abs(self.plan.beta_rad),
+        ) + self._zint.value_n / tilt_factor(tel.R_W_B)
+
+    # -- transitions with set-up -------------------------------------------------------------
+
+    def _start_segment(self, tel: Telemetry, p1: Vec, speed: float) -> None:
+        self._seg = _Segment(tel.pos_w.copy(), np.asarray(p1, dtype=float), speed, tel.t_us)
+
+    def _start_retreat(self, tel: Telemetry, why: str) -> None:
+        self._go(tel.t_us, Phase.RETREAT, why)
+        self._start_segment(
+            tel, tel.pos_w - self.m.retreat_m * self.plan.normal_w, 2.0 * self.m.approach_speed_m_s
+        )
+
+    # -- the step ----------------------------------------------------------------------------
+
+    def step(self, tel: Telemetry) -> tuple[Setpoint, list[tuple[Request, float]]]:
+        t = tel.t_us
+        dt = 0.0 if self._t_last is None else max(0.0, (t - self._t_last) * 1e-6)
+        self._t_last = t
+        req: list[tuple[Request, float]] = []
+        self._checks(tel)
+        ph = self.phase
+        force_des = 0.0
+        T, roll, pitch = 0.0, 0.0, 0.0
+
+        if ph is Phase.WAIT_HEARTBEAT:
+            if tel.heartbeat_seen:
+                self._go(t, Phase.STREAM, "autopilot heartbeat received")
+        elif ph is Phase.STREAM:
+            if self._elapsed(t) >= self.m.setpoint_lead_s * 1e6:
+                self._go(t, Phase.OFFBOARD, f"setpoints streamed for {self.m.setpoint_lead_s:g} s")
+        elif ph is Phase.OFFBOARD:
+            if tel.mode_ok:
+                self._go(t, Phase.ARM, "autopilot reports the offboard mode")
+            elif self._retry(t):
+                req.append((Request.SET_MODE, 0.0))
+        elif ph is Phase.ARM:
+            if tel.armed:
+                self._home = tel.pos_w.copy()
+                self._go(t, Phase.TAKEOFF, "autopilot reports armed")
+                self._start_segment(tel, self._home + self.m.takeoff_alt_m * E3, CLIMB_SPEED_M_S)
+            elif not tel.mode_ok:
+                self._go(t, Phase.OFFBOARD, "offboard mode lost before arming")
+            elif self._retry(t):
+                req.append((Request.ARM, 0.0))
+
+        ph = self.phase
+        if ph in (
+            Phase.TAKEOFF,
+            Phase.SET_JOINT,
+            Phase.GOTO_APPROACH,
+            Phase.APPROACH,
+            Phase.RETREAT,
+            Phase.LAND,
+        ):
+            assert self._seg is not None
+            ref, vref, arrived = self._seg.at(t)
+            T, roll, pitch = self._free_flight(tel, ref, vref, dt)
+            self._last_roll = roll
+            self._free_flight_transitions(tel, ref, arrived, req)
+        elif ph in IN_CONTACT:
+            T, roll, pitch, force_des = self._contact_step(tel, dt)
+        ph = self.phase
+        if ph in (Phase.DISARM, *FINAL, *PRE_FLIGHT):
+            T, roll, pitch = 0.0, 0.0, 0.0
+            if ph is Phase.DISARM:
+                if not tel.armed:
+                    self._go(
+                        t,
+                        Phase.ABORTED if self.aborted else Phase.DONE,
+                        "autopilot reports disarmed",
+                    )
+                elif self._retry(t):
+                    req.append((Request.DISARM, 0.0))
+
+        T = min(self.t_max, max(0.0, T))
+        sp = Setpoint(
+            attitude_setpoint(roll, pitch, 0.0),
+            T,
+            normalized_thrust(T, self.t_max, self.autopilot),
+            roll,
+            pitch,
+            self._joint_cmd,
+            force_des,
+        )
+        return sp, req
+
+    def _checks(self, tel: Telemetry) -> None:
+        """The abort conditions that hold in every flying phase."""
+        if self.done or self.aborted:
+            return
+        if self.phase is Phase.WAIT_HEARTBEAT:
+            return
+        if not tel.link_ok:
+            self._abort(tel, "link lost: no autopilot heartbeat within the timeout (sim time)")
+            return
+        if self.phase in PRE_FLIGHT:
+            return
+        if not tel.estimate_ok or not math.isfinite(tel.force_n):
+            self._abort(tel, "wrench estimate diverged (non-finite or beyond any physical value)")
+        elif tel.force_n > self.m.force_limit_n:
+            self._abort(
+                tel,
+                f"estimated force {tel.force_n:.2f} N over the limit {self.m.force_limit_n:g} N",
+            )
+
+    def _free_flight_transitions(
+        self, tel: Telemetry, ref: Vec, arrived: bool, req: list[tuple[Request, float]]
+    ) -> None:
+        t = tel.t_us
+        ph = self.phase
+        err = float(np.linalg.norm(ref - tel.pos_w))
+        still = float(np.linalg.norm(tel.vel_w)) < VEL_TOL_M_S
+        settled = arrived and err < POS_TOL_M and still
+        if ph is Phase.TAKEOFF:
+            if settled:
+                self._go(t, Phase.SET_JOINT, f"at take-off height {self.m.takeoff_alt_m:g} m")
+                self._joint_cmd = self.plan.alpha_rad
+                req.append((Request.JOINT, self._joint_cmd))
+                self._t_retry = t
+        elif ph is Phase.SET_JOINT:
+            self._set_joint(tel, req)
+        elif ph is Phase.GOTO_APPROACH:
+            if settled:
+                self._go(t, Phase.APPROACH, "at the approach point")
+                end = (
+                    self.plan.approach_w
+                    + (self.m.approach_standoff_m + APPROACH_OVERSHOOT_M) * self.plan.normal_w
+                )
+                self._start_segment(tel, end, self.m.approach_speed_m_s)
+                self._seg.p0 = self.plan.approach_w.copy()  # type: ignore[union-attr]
+                self._over = 0
+            elif self._elapsed(t) > GOTO_TIMEOUT_US:
+                self._abort(tel, "approach point not reached within 30 s")
+        elif ph is Phase.APPROACH:
+            thr = self.c.contact_threshold_n
+            self._over = self._over + 1 if tel.force_n > thr else 0
+            if self._over >= CONTACT_SAMPLES:
+                self._z_contact = float(tel.pos_w[2])
+                self._x_contact = float(self.plan.body_contact_w[0])
+                self._roll_start = self._last_roll
+                self._pid = ForcePidState()
+                self.contact_t_us = t
+                self._go(
+                    t, Phase.CONTACT, f"estimated force {tel.force_n:.3f} N > threshold {thr:g} N"
+                )
+            elif self._elapsed(t) > self.m.contact_timeout_s * 1e6:
+                self._abort(tel, f"no contact within {self.m.contact_timeout_s:g} s of approach")
+        elif ph is Phase.RETREAT:
+            if settled or self._elapsed(t) > RETREAT_TIMEOUT_US:
+                why = "retreated" if settled else "retreat timed out"
+                self._go(t, Phase.LAND, why)
+                assert self._home is not None
+                target = np.array([tel.pos_w[0], tel.pos_w[1], self._home[2] - 0.2])
+                self._start_segment(tel, target, LAND_SPEED_M_S)
+        elif ph is Phase.LAND:
+            assert self._home is not None
+            low = tel.pos_w[2] - self._home[2] < LANDED_Z_M and abs(float(tel.vel_w[2])) < 0.1
+            if low:
+                self._landed_since = t if self._landed_since is None else self._landed_since
+            else:
+                self._landed_since = None
+            if self._landed_since is not None and t - self._landed_since >= 500_000:
+                self._go(t, Phase.DISARM, "landed")
+            elif self._elapsed(t) > LAND_TIMEOUT_US:
+                self._go(t, Phase.DISARM, "land timed out: disarming")
+
+    def _set_joint(self, tel: Telemetry, req: list[tuple[Request, float]]) -> None:
+        t = tel.t_us
+        if tel.joint_rad is not None:
+            reached = abs(tel.joint_rad - self.plan.alpha_rad) < JOINT_TOL_RAD
+        else:
+            reached = self._elapsed(t) > JOINT_NO_FEEDBACK_US
+        if not reached:
+            self._t_joint_ok = None
+            if self._retry(t):
+                req.append((Request.JOINT, self._joint_cmd))
+            return
+        if self._t_joint_ok is None:
+            self._t_joint_ok = t
+        if not self._calib_requested and t - self._t_joint_ok >= JOINT_SETTLE_US:
+            req.append((Request.CALIBRATE, 0.0))
+            self._calib_requested = True
+            self._t_calib = t
+        if self._calib_requested and tel.calibrated and t > self._t_calib:
+            self._go(
+                t,
+                Phase.GOTO_APPROACH,
+                f"joint at {math.degrees(self.plan.alpha_rad):.1f} deg, observer calibrated",
+            )
+            self._start_segment(tel, self.plan.approach_w, TRANSIT_SPEED_M_S)
+
+    def _contact_step(self, tel: Telemetry, dt: float) -> tuple[float, float, float, float]:
+        t = tel.t_us
+        ph = self.phase
+        c = self.c
+        pitch = self._pitch_hold_x(tel)
+        if ph is Phase.CONTACT:
+            s = min(1.0, self._elapsed(t) / (ROLL_RAMP_S * 1e6))
+            roll = self._roll_start + s * (self.plan.roll_rad - self._roll_start)
+            T = self._contact_thrust(tel, s)
+            if s >= 1.0:
+                self._go(
+                    t, Phase.INTERACT, f"roll at phi_d = {math.degrees(self.plan.roll_rad):.2f} deg"
+                )
+                self._t_ok = None
+                self._t_low = None
+            return T, roll, pitch, s * self.plan.force_n
+        roll = self.plan.roll_rad
+        u_f, self._pid = force_pid_step(
+            self._pid,
+            self.plan.force_n,
+            tel.force_n,
+            dt,
+            c.force_kp,
+            c.force_kd,
+            c.force_ki,
+            c.force_i_limit_n,
+        )
+        T = thrust_interaction(self._contact_thrust(tel, 1.0), u_f, tilt_factor(tel.R_W_B))
+        # Contact lost: the estimate stayed below half the switching threshold.
+        if tel.force_n < 0.5 * c.contact_threshold_n:
+            self._t_low = t if self._t_low is None else self._t_low
+            if t - self._t_low >= CONTACT_LOST_US:
+                self._abort(tel, f"contact lost in {ph.value}: estimated force {tel.force_n:.3f} N")
+                return T, roll, pitch, self.plan.force_n
+        else:
+            self._t_low = None
+        if ph is Phase.INTERACT:
+            tol = max(0.1 * self.plan.force_n, 0.1)
+            if abs(tel.force_n - self.plan.force_n) < tol:
+                self._t_ok = t if self._t_ok is None else self._t_ok
+            else:
+                self._t_ok = None
+            if self._t_ok is not None and t - self._t_ok >= SETTLE_US:
+                self._go(
+                    t, Phase.HOLD, f"force within {tol:.2f} N of {self.plan.force_n:.3f} N for 1 s"
+                )
+            elif self._elapsed(t) > SETTLE_TIMEOUT_US:
+                self._go(
+                    t,
+                    Phase.HOLD,
+                    f"force not settled within 8 s ({tel.force_n:.3f} N): holding anyway",
+                )
+        elif ph is Phase.HOLD and self._elapsed(t) >= self.m.hold_s * 1e6:
+            self._start_retreat(tel, f"held for {self.m.hold_s:g} s")
+        return T, roll, pitch, self.plan.force_n
