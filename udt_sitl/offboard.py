@@ -1,0 +1,461 @@
+"""``udt-offboard``: the companion node (issue 5; docs/INTERFACES.md "Autopilot <-> companion").
+
+    udt-offboard --connect CONN --autopilot px4|ardupilot (--case N | --scenario FILE)
+                 [--signing-key FILE] [--record-to FILE] [--summary-out FILE]
+
+CONN is a link-layer URL: ``udpin:0.0.0.0:14540`` (PX4's onboard link, the simulated
+autopilot), ``tcp:127.0.0.1:5760`` (ArduPilot SITL), ``serial:/dev/ttyAMA0:921600`` (a flight
+controller wired to a companion computer).
+
+One control step per HIGHRES_IMU (the autopilot's time_usec is the sim time): both wrench
+observers, the mission state machine, then the messages of the step in this order: commands
+(mode, arm, servo, stream rates), DEBUG_VECT "F_EXT" / "M_EXT" (world NED), and last exactly one
+SET_ATTITUDE_TARGET stamped time_boot_ms = HIGHRES_IMU.time_usec // 1000 (companion lockstep).
+The setpoint stream therefore never stops while telemetry flows; the autopilot's own offboard
+loss failsafe covers a companion that dies.
+
+Exit status: 0 iff the mission reached DONE; 2 with one line on stderr when the scenario or the
+requested pose is refused before anything flies; 1 otherwise (aborted, link silent).
+
+Base install only: pymavlink, numpy, scipy, filterpy. Nothing here (or in what it imports)
+imports PyBullet or Rerun. The wall clock is read only by the CLI loop (link silence timeouts
+and the per-step cost figure), never by the estimation or control code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from firmware_interface.dialects import Dialect, DialectError, get_dialect
+from firmware_interface.link import Dispatcher, HeartbeatMonitor, Link, LinkError
+from firmware_interface.scenario import Scenario, ScenarioError, resolve
+from firmware_interface.signing import SigningConfig, SigningError, load_key
+from firmware_interface.tap import Tap
+from udt_sitl import model
+from udt_sitl.mission import (
+    Mission,
+    MissionPlan,
+    MissionPlanError,
+    Phase,
+    Request,
+    Telemetry,
+    plan_mission,
+)
+from udt_sitl.observer import (
+    HybridWrenchObserver,
+    KalmanWrenchObserver,
+    ObserverDivergedError,
+    WrenchEstimate,
+    quat_ned_frd_to_R_W_B,
+)
+
+__all__ = ["OffboardNode", "build_parser", "main"]
+
+_FLIP = np.array([1.0, -1.0, -1.0])
+#: Heartbeat loss on sim time (MAVSDK's 3 s heartbeat timeout, PROTOCOLS.md sec. 2).
+HEARTBEAT_TIMEOUT_US = 3_000_000
+MSG_ID_HIGHRES_IMU = 105
+MSG_ID_ATTITUDE_QUATERNION = 31
+MSG_ID_LOCAL_POSITION_NED = 32
+MSG_ID_ACTUATOR_OUTPUT_STATUS = 375
+MAV_TYPE_ONBOARD_CONTROLLER = 18
+MAV_AUTOPILOT_INVALID = 8
+
+
+class OffboardNode:
+    """Telemetry handlers, the control step, and the messages it sends. No sockets of its own:
+    it sends through the given ``Link`` and is fed by ``dispatch``."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        plan: MissionPlan,
+        link: Link,
+        dialect: Dialect,
+        autopilot: str,
+        tap: Tap | None = None,
+        log: Any = sys.stderr,
+    ) -> None:
+        self.s = scenario
+        self.plan = plan
+        self.link = link
+        self.d = dialect
+        self.autopilot = autopilot
+        self.tap = tap if tap is not None else Tap(None)
+        self.log = log
+        self.kalman = KalmanWrenchObserver(scenario)
+        self.hybrid = HybridWrenchObserver(scenario)
+        self.use_hybrid = scenario.companion.observer.kind == "hybrid"
+        self.mission = Mission(scenario, plan, autopilot, on_transition=self._on_transition)
+        self.hb = HeartbeatMonitor(HEARTBEAT_TIMEOUT_US)
+        self.control_hz = scenario.companion.control_rate_hz
+        # Latest telemetry (wire frames as received).
+        self.q_ned_frd: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+        self.pos_ned = np.zeros(3)
+        self.vel_ned = np.zeros(3)
+        self.motors: list[float] | None = None
+        self.joint_rad: float | None = None
+        self.armed = False
+        self.mode = "UNKNOWN"
+        self.heartbeats = 0
+        self._hb_pending = False
+        self.imu_count = 0
+        self.steps = 0
+        self.t_us = 0
+        self.thrust_sp_n = 0.0
+        self._last_hb_sent_us = -(10**12)
+        self.acks: dict[int, int] = {}
+        self.est: WrenchEstimate | None = None
+        self.est_h: WrenchEstimate | None = None
+        self.estimate_ok = True
+        self.hold: dict[str, list[float]] = {"des": [], "kalman": [], "hybrid": []}
+        self.dispatcher = Dispatcher()
+        d = self.dispatcher
+        d.on("HEARTBEAT", self._on_heartbeat)
+        d.on("ATTITUDE_QUATERNION", self._on_attitude)
+        d.on("LOCAL_POSITION_NED", self._on_local_position)
+        d.on(dialect.motor_message, self._on_motors)
+        if dialect.motor_message != "ACTUATOR_OUTPUT_STATUS":
+            d.on("ACTUATOR_OUTPUT_STATUS", self._on_motors)
+        d.on("NAMED_VALUE_FLOAT", self._on_named_value)
+        d.on("COMMAND_ACK", self._on_ack)
+        d.on("STATUSTEXT", self._on_statustext)
+        d.on(dialect.imu_message, self._on_imu)
+
+    # -- telemetry handlers ------------------------------------------------------------------
+
+    def _say(self, text: str) -> None:
+        print(f"udt-offboard: {text}", file=self.log, flush=True)
+
+    def _on_heartbeat(self, msg: Any) -> None:
+        if not self.d.is_autopilot(msg):
+            return  # a GCS or another companion
+        self.heartbeats += 1
+        self.armed = self.d.is_armed(msg)
+        self.mode = self.d.decode_mode(msg)
+        # HEARTBEAT has no time stamp: it counts at the sim time of the next IMU sample.
+        self._hb_pending = True
+        if self.imu_count < 3:
+            self._request_streams()
+
+    def _request_streams(self) -> None:
+        hz = self.control_hz
+        msgs = [
+            self.d.set_message_interval(MSG_ID_ATTITUDE_QUATERNION, hz),
+            self.d.set_message_interval(MSG_ID_LOCAL_POSITION_NED, hz),
+            self.d.set_message_interval(MSG_ID_ACTUATOR_OUTPUT_STATUS, hz),
+            # HIGHRES_IMU last: the other streams of a tick then precede the step it triggers.
+            self.d.set_message_interval(MSG_ID_HIGHRES_IMU, hz),
+        ]
+        if self.autopilot == "ardupilot":
+            msgs.insert(0, self.d.ardupilot_thrust_params())  # type: ignore[attr-defined]
+        self.link.send_many(msgs)
+
+    def _on_attitude(self, msg: Any) -> None:
+        self.q_ned_frd = (msg.q1, msg.q2, msg.q3, msg.q4)
+
+    def _on_local_position(self, msg: Any) -> None:
+        self.pos_ned = np.array([msg.x, msg.y, msg.z])
+        self.vel_ned = np.array([msg.vx, msg.vy, msg.vz])
+
+    def _on_motors(self, msg: Any) -> None:
+        self.motors = self.d.motor_outputs(msg)
+
+    def _on_named_value(self, msg: Any) -> None:
+        name = msg.name
+        if isinstance(name, bytes):
+            name = name.decode("ascii", "replace")
+        if name.rstrip("\x00") == "ARM_JOINT":
+            self.joint_rad = float(msg.value)
+
+    def _on_ack(self, msg: Any) -> None:
+        self.acks[int(msg.command)] = int(msg.result)
+        if msg.result not in (0, 5):  # ACCEPTED, IN_PROGRESS
+            self._say(f"command {msg.command} answered with MAV_RESULT {msg.result}")
+
+    def _on_statustext(self, msg: Any) -> None:
+        text = msg.text.decode("ascii", "replace") if isinstance(msg.text, bytes) else str(msg.text)
+        self._say(f"autopilot: {text.rstrip(chr(0))}")
+
+    # -- the control step --------------------------------------------------------------------
+
+    def _on_imu(self, msg: Any) -> None:
+        t_us = int(msg.time_usec)
+        if t_us < self.t_us:
+            return  # a stale or duplicated sample: one step per new IMU time
+        self.imu_count += 1
+        self.t_us = t_us
+        if self._hb_pending:
+            self.hb.feed(t_us)
+            self._hb_pending = False
+        accel = np.array([msg.xacc, msg.yacc, msg.zacc])
+        gyro = np.array([msg.xgyro, msg.ygyro, msg.zgyro])
+        self.step(t_us, accel, gyro)
+
+    def step(self, t_us: int, accel_frd: np.ndarray, gyro_frd: np.ndarray) -> None:
+        q = np.asarray(self.q_ned_frd, dtype=float)
+        motors = np.asarray(self.motors, dtype=float) if self.motors is not None else None
+        thrust = None if motors is not None else (self.thrust_sp_n if self.armed else 0.0)
+        alpha = self.joint_rad if self.joint_rad is not None else self.mission._joint_cmd
+        try:
+            self.est = self.kalman.update(
+                t_us, accel_frd, gyro_frd, self.vel_ned, q, motors, thrust, alpha
+            )
+            self.est_h = self.hybrid.update(
+                t_us, accel_frd, gyro_frd, self.vel_ned, q, motors, thrust, alpha
+            )
+        except ObserverDivergedError as exc:
+            if self.estimate_ok:
+                self._say(str(exc))
+            self.estimate_ok = False
+        used = self.est_h if self.use_hybrid else self.est
+        f_loop = used.f_e_n if (used is not None and self.estimate_ok) else math.nan
+        R = quat_ned_frd_to_R_W_B(q)
+        tel = Telemetry(
+            t_us,
+            self.pos_ned * _FLIP,
+            self.vel_ned * _FLIP,
+            R,
+            armed=self.armed,
+            mode_ok=self.mode == self.d.offboard_mode,
+            link_ok=not self.hb.lost(t_us),
+            heartbeat_seen=self.hb.seen,
+            joint_rad=self.joint_rad,
+            force_n=f_loop,
+            estimate_ok=self.estimate_ok,
+            calibrated=self.kalman.calibrated and self.hybrid.calibrated,
+        )
+        sp, requests = self.mission.step(tel)
+        self.thrust_sp_n = sp.thrust_n
+        out: list[Any] = []
+        if t_us - self._last_hb_sent_us >= 1_000_000:
+            self._last_hb_sent_us = t_us
+            out.append(
+                self.d.mav.heartbeat_encode(
+                    MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, 4
+                )
+            )
+        for req, value in requests:
+            out.extend(self._request(req, value, t_us))
+        if self.est is not None and self.estimate_ok:
+            f_ned = self.est.force_w * _FLIP
+            m_ned = (R @ self.est.torque_b) * _FLIP
+            out.append(self.d.debug_vect("F_EXT", t_us, f_ned))
+            out.append(self.d.debug_vect("M_EXT", t_us, m_ned))
+        out.append(self.d.attitude_target(t_us // 1000, sp.q_ned_frd.tolist(), sp.thrust_norm))
+        self.link.send_many(out)
+        self.steps += 1
+        self._record(t_us, sp)
+
+    def _request(self, req: Request, value: float, t_us: int) -> list[Any]:
+        d = self.d
+        if req is Request.SET_MODE:
+            return [d.set_mode(d.offboard_mode)]
+        if req is Request.ARM:
+            return [d.arm()]
+        if req is Request.DISARM:
+            return [d.disarm()]
+        if req is Request.JOINT:
+            servo = max(-1.0, min(1.0, math.degrees(value) / self.s.arm.servo_range_deg))
+            return [d.arm_servo(servo, self.s.arm)]
+        if req is Request.CALIBRATE:
+            self.kalman.start_calibration(t_us)
+            self.hybrid.start_calibration(t_us)
+            return []
+        raise ValueError(f"unknown mission request {req!r}")
+
+    def _record(self, t_us: int, sp: Any) -> None:
+        tap = self.tap
+        fk = self.est.f_e_n if self.est is not None else math.nan
+        fh = self.est_h.f_e_n if self.est_h is not None else math.nan
+        if self.mission.phase is Phase.HOLD:
+            self.hold["des"].append(sp.force_des_n)
+            self.hold["kalman"].append(fk)
+            self.hold["hybrid"].append(fh)
+        if not tap.enabled:
+            return
+        tap.log(t_us, "companion/force_des_n", sp.force_des_n)
+        tap.log(t_us, "companion/force_est_n", fk)
+        tap.log(t_us, "companion/force_est_hybrid_n", fh)
+        if self.est is not None:
+            tap.log(t_us, "companion/force_est_e", self.est.force_e)
+        tap.log(t_us, "companion/thrust_sp_n", sp.thrust_n)
+        tap.log(t_us, "companion/thrust_sp_norm", sp.thrust_norm)
+        tap.log(t_us, "companion/roll_sp_rad", sp.roll_rad)
+        tap.log(t_us, "companion/alpha_sp_rad", sp.alpha_rad)
+
+    def _on_transition(self, t_us: int, phase: Phase, why: str) -> None:
+        self.tap.text(t_us, "companion/phase", phase.value, why=why)
+        self._say(f"t={t_us * 1e-6:.3f} s phase {phase.value}: {why}")
+
+    # -- summary -----------------------------------------------------------------------------
+
+    def summary(self) -> dict[str, Any]:
+        def mean(v: list[float]) -> float | None:
+            a = np.asarray(v, dtype=float)
+            a = a[np.isfinite(a)]
+            return float(a[len(a) // 2 :].mean()) if a.size else None
+
+        return {
+            "final_phase": self.mission.phase.value,
+            "done": self.mission.phase is Phase.DONE,
+            "aborted": self.mission.aborted,
+            "abort_reason": self.mission.abort_reason,
+            "plan": self.plan.describe(),
+            "force_desired_n": self.plan.force_n,
+            "thrust_desired_n": self.plan.thrust_n,
+            "roll_desired_deg": math.degrees(self.plan.roll_rad),
+            "alpha_desired_deg": math.degrees(self.plan.alpha_rad),
+            "hold_force_est_kalman_n": mean(self.hold["kalman"]),
+            "hold_force_est_hybrid_n": mean(self.hold["hybrid"]),
+            "observer": self.s.companion.observer.kind,
+            "transitions": [
+                {"t_s": t * 1e-6, "phase": p, "why": w} for t, p, w in self.mission.transitions
+            ],
+            "steps": self.steps,
+            "sim_time_s": self.t_us * 1e-6,
+        }
+
+
+# ---------------------------------------------------------------------------------------------
+# CLI
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="udt-offboard",
+        description="Companion node: wrench observer, the paper's hybrid force controller and the "
+        "interaction mission, over MAVLink to PX4, ArduPilot or the simulated autopilot.",
+    )
+    ap.add_argument(
+        "--connect",
+        required=True,
+        help="udpin:0.0.0.0:14540 | tcp:HOST:PORT | serial:/dev/ttyAMA0:921600",
+    )
+    ap.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--case", type=int, default=None, help="paper case 1..6 (default 3)")
+    g.add_argument("--scenario", default=None, help="scenario TOML file")
+    ap.add_argument("--signing-key", default=None, help="32-byte MAVLink 2 signing key file")
+    ap.add_argument("--record-to", default=None, help="write companion/* records (JSON lines)")
+    ap.add_argument("--summary-out", default=None, help="write the mission summary (JSON)")
+    ap.add_argument("--source-system", type=int, default=1, help="MAVLink system id (default 1)")
+    ap.add_argument(
+        "--source-component",
+        type=int,
+        default=191,
+        help="MAVLink component id (191 onboard computer)",
+    )
+    ap.add_argument(
+        "--wait-timeout",
+        type=float,
+        default=120.0,
+        help="wall-clock s to wait for the first message",
+    )
+    ap.add_argument(
+        "--silence-timeout",
+        type=float,
+        default=10.0,
+        help="wall-clock s of link silence that end the node",
+    )
+    return ap
+
+
+def _refuse(text: str) -> int:
+    print(f"udt-offboard: {text}", file=sys.stderr, flush=True)
+    return 2
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        scenario = resolve(args.case, args.scenario)
+    except ScenarioError as exc:
+        return _refuse(str(exc))
+    try:
+        plan = plan_mission(scenario)
+    except (model.ModelError, MissionPlanError) as exc:
+        return _refuse(f"mission refused before take-off: {exc}")
+    signing = None
+    if args.signing_key is not None:
+        try:
+            signing = SigningConfig(load_key(args.signing_key))
+        except (SigningError, OSError) as exc:
+            return _refuse(f"signing key: {exc}")
+    try:
+        dialect = get_dialect(args.autopilot)
+        link = Link(
+            args.connect,
+            source_system=args.source_system,
+            source_component=args.source_component,
+            signing=signing,
+            name="offboard",
+        )
+    except (LinkError, DialectError, ValueError, OSError) as exc:
+        return _refuse(f"cannot open {args.connect}: {exc}")
+    tap = Tap(args.record_to, source="companion")
+    node = OffboardNode(scenario, plan, link, dialect, args.autopilot, tap)
+    node._say(f"plan: {plan.describe()}; listening on {args.connect} ({args.autopilot})")
+    rc = 1
+    step_cost: list[float] = []
+    try:
+        rc = _run(node, link, args.wait_timeout, args.silence_timeout, step_cost)
+    except KeyboardInterrupt:
+        node._say("interrupted")
+    except LinkError as exc:
+        node._say(f"link lost: {exc}")
+    finally:
+        tap.close()
+        link.close()
+        if args.summary_out is not None:
+            summ = node.summary()
+            if step_cost:
+                c = np.asarray(step_cost) * 1e6
+                summ["step_cost_us"] = {"mean": float(c.mean()), "p99": float(np.percentile(c, 99))}
+            Path(args.summary_out).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.summary_out).write_text(
+                json.dumps(summ, indent=1, allow_nan=False, default=str)
+            )
+    return rc
+
+
+def _run(
+    node: OffboardNode, link: Link, wait_timeout: float, silence_timeout: float, cost: list[float]
+) -> int:
+    """The receive loop (wall clock only for the silence timeouts and the step-cost figure)."""
+    last_rx = time.monotonic()
+    got_any = False
+    mission = node.mission
+    while not mission.done:
+        msgs = link.poll(0.2)
+        now = time.monotonic()
+        if msgs:
+            got_any = True
+            last_rx = now
+            n0 = node.steps
+            t0 = time.perf_counter()
+            node.dispatcher.dispatch(msgs)
+            if node.steps == n0 + 1:
+                cost.append(time.perf_counter() - t0)
+            continue
+        limit = silence_timeout if got_any else wait_timeout
+        if now - last_rx > limit:
+            what = "no message" if not got_any else "link silent"
+            node._say(
+                f"{what} for {limit:g} s (wall clock) in phase {mission.phase.value}: giving up"
+            )
+            return 1
+    return 0 if mission.phase is Phase.DONE else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
