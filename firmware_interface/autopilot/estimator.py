@@ -19,10 +19,11 @@ arithmetic: at 250 Hz numpy's per-call overhead would dominate these 3-vectors.
 from __future__ import annotations
 
 import math
+from collections import deque
 
 from firmware_interface.frames import geodetic_to_ned, isa_altitude_m
 
-__all__ = ["AttitudeEstimator", "PositionEstimator"]
+__all__ = ["AttitudeEstimator", "BootCalibration", "PositionEstimator", "quat_to_rot9"]
 
 # The accelerometer's tilt correction is trusted only when the specific force is within this
 # fraction of g (the vehicle is then close to unaccelerated) and the rotation is slow.
@@ -32,6 +33,8 @@ _RATE_GATE_RAD_S = 1.5
 # similar fast tilt alignment before arming) so the gyro bias is learned before take-off.
 _ALIGN_KP = 5.0
 _ALIGN_KI = 2.0
+_GPS_WINDOW_US = 1_000_000  # GPS-aided tilt: compare velocity changes over this window
+_GPS_AID_HOLD_US = 500_000  # fall back to the gravity reference when GPS stops this long
 _GYRO_BIAS_MAX = 0.05  # rad/s: bound of the bias estimate (turn-on bias is below 8.7e-3)
 
 
@@ -57,6 +60,15 @@ class AttitudeEstimator:
         self.fast_align = True
         self.align_time_s = 0.0
         self.acc_used = False
+        # GPS-aided tilt reference (DCM style): the rotated accelerometer integrated over a
+        # window must equal the GPS velocity change minus gravity; the mismatch is a tilt error.
+        self.s_ned = [0.0, 0.0, 0.0]  # running integral of R f dt (NED)
+        self._win: deque[tuple[int, tuple[float, float, float], tuple[float, float, float]]] = (
+            deque()
+        )
+        self.delta_ned = (0.0, 0.0)  # tilt correction (NED x, y), rad-ish, from the last window
+        self.gps_aided_until_us = -1
+        self.t_us = 0
 
     def set_gain(self, gain: float) -> None:
         self.kp = gain
@@ -114,10 +126,30 @@ class AttitudeEstimator:
         dz = w * w - x * x - y * y + z * z
         ex = ey = ez = 0.0
         fx, fy, fz = accel_frd
+        # Integrate R f for the GPS-aided reference (row-major R from q).
+        sn = self.s_ned
+        sn[0] += (
+            (1 - 2 * (y * y + z * z)) * fx + 2 * (x * y - w * z) * fy + 2 * (x * z + w * y) * fz
+        ) * dt
+        sn[1] += (
+            2 * (x * y + w * z) * fx + (1 - 2 * (x * x + z * z)) * fy + 2 * (y * z - w * x) * fz
+        ) * dt
+        sn[2] += (dx * fx + dy * fy + dz * fz) * dt
         fn = math.sqrt(fx * fx + fy * fy + fz * fz)
         rate2 = gx * gx + gy * gy + gz * gz
+        # On the ground before arming the vehicle is at rest: gravity is the better reference.
+        gps_aided = not self.fast_align and self.t_us <= self.gps_aided_until_us
+        if gps_aided:
+            # World-frame tilt correction delta, into the body: omega_c = R^T delta.
+            ddx, ddy = self.delta_ned
+            r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+            r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+            ex = r00 * ddx + r10 * ddy
+            ey = r01 * ddx + r11 * ddy
+            ez = r02 * ddx + r12 * ddy
         self.acc_used = (
-            fn > 0.0
+            not gps_aided
+            and fn > 0.0
             and abs(fn - self.g) < _ACC_GATE_FRAC * self.g
             and rate2 < _RATE_GATE_RAD_S * _RATE_GATE_RAD_S
         )
@@ -158,6 +190,30 @@ class AttitudeEstimator:
         nz = z + h * (w * wz + x * wy - y * wx)
         inv = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
         self.q = (nw * inv, nx * inv, ny * inv, nz * inv)
+
+    def gps_velocity(self, t_us: int, vel_ned: tuple[float, float, float], g: float) -> None:
+        """A GPS velocity fix: compare Delta v - g Delta t with the integrated R f over ~1 s."""
+        win = self._win
+        win.append((t_us, vel_ned, (self.s_ned[0], self.s_ned[1], self.s_ned[2])))
+        while len(win) > 2 and t_us - win[1][0] >= _GPS_WINDOW_US:
+            win.popleft()
+        t0, v0, s0 = win[0]
+        dt = (t_us - t0) * 1e-6
+        if dt < 0.5 * _GPS_WINDOW_US * 1e-6:
+            return
+        # Expected integral of R f: E = Delta v - g e3 Delta t; measured: S.
+        E = (vel_ned[0] - v0[0], vel_ned[1] - v0[1], vel_ned[2] - v0[2] - g * dt)
+        S = (self.s_ned[0] - s0[0], self.s_ned[1] - s0[1], self.s_ned[2] - s0[2])
+        nE = math.sqrt(E[0] ** 2 + E[1] ** 2 + E[2] ** 2)
+        nS = math.sqrt(S[0] ** 2 + S[1] ** 2 + S[2] ** 2)
+        if nE < 1e-6 or nS < 1e-6:
+            return
+        # delta = S_hat x E_hat rotates the measured integral onto the expected one (tilt only).
+        self.delta_ned = (
+            (S[1] * E[2] - S[2] * E[1]) / (nS * nE),
+            (S[2] * E[0] - S[0] * E[2]) / (nS * nE),
+        )
+        self.gps_aided_until_us = t_us + _GPS_AID_HOLD_US
 
     def rotation(self) -> tuple[float, ...]:
         """R_NED_FRD row-major as 9 floats."""
@@ -303,3 +359,56 @@ class PositionEstimator:
     @property
     def converged(self) -> bool:
         return self.have_pos and self.have_baro and self.gps_count >= 10
+
+
+class BootCalibration:
+    """Gyro bias and accelerometer level offsets from the first second at rest on the ground.
+
+    PX4 calibrates the gyro automatically at boot while the vehicle is still, and its
+    accelerometer / level-horizon calibration (done once by the user on a level surface) removes
+    the accelerometer's offsets. This does both at boot, assuming the vehicle rests on level
+    ground (the plant spawns it on its flat ground plane). Without the accelerometer part a
+    turn-on bias of up to 0.196 m/s^2 per axis (PROTOCOLS.md section 1) would tilt the attitude
+    estimate by up to 1.6 deg, invisibly in hover.
+    """
+
+    def __init__(self, g: float, duration_us: int = 1_000_000, enabled: bool = True) -> None:
+        self.g = g
+        self.duration_us = duration_us
+        self.enabled = enabled
+        self.done = not enabled
+        self.acc_offset = (0.0, 0.0, 0.0)
+        self.gyro_bias = (0.0, 0.0, 0.0)
+        self._t0: int | None = None
+        self._n = 0
+        self._sa = [0.0, 0.0, 0.0]
+        self._sg = [0.0, 0.0, 0.0]
+        self._sg2 = 0.0
+
+    def add(
+        self, t_us: int, acc: tuple[float, float, float], gyro: tuple[float, float, float]
+    ) -> bool:
+        """Feed one IMU sample; True on the sample that completes the calibration."""
+        if self.done:
+            return False
+        if self._t0 is None:
+            self._t0 = t_us
+        sa, sg = self._sa, self._sg
+        for i in range(3):
+            sa[i] += acc[i]
+            sg[i] += gyro[i]
+        self._sg2 += gyro[0] * gyro[0] + gyro[1] * gyro[1] + gyro[2] * gyro[2]
+        self._n += 1
+        if t_us - self._t0 < self.duration_us:
+            return False
+        n = self._n
+        ma = [v / n for v in sa]
+        mg = [v / n for v in sg]
+        var = self._sg2 / n - (mg[0] ** 2 + mg[1] ** 2 + mg[2] ** 2)
+        fn = math.sqrt(ma[0] ** 2 + ma[1] ** 2 + ma[2] ** 2)
+        # Still and roughly level (within 10 deg): trust it; otherwise keep zero offsets.
+        if var < 1e-4 and abs(fn - self.g) < 0.05 * self.g and -ma[2] > 0.98 * fn:
+            self.acc_offset = (ma[0], ma[1], ma[2] + self.g)
+            self.gyro_bias = (mg[0], mg[1], mg[2])
+        self.done = True
+        return True

@@ -1,0 +1,619 @@
+"""The simulated autopilot's main loop (docs/INTERFACES.md; PROTOCOLS.md sections 1, 2, 5).
+
+One HIL_SENSOR = one tick: estimator -> commander -> controllers -> mixer ->
+HIL_ACTUATOR_CONTROLS -> telemetry streams. The clock is HIL_SENSOR.time_usec (every stream's
+time_boot_ms is time_usec // 1000). With companion lockstep the loop, once a first
+SET_ATTITUDE_TARGET has arrived, waits after each tick that sent HIGHRES_IMU until the
+companion's setpoint stamped with that tick's milliseconds has arrived (or a wall-clock timeout
+gives up) before it takes the next HIL_SENSOR, which makes whole runs deterministic.
+
+The plant's truth (HIL_STATE_QUATERNION) is only compared with the estimate for the record
+and the exit report; control never reads it.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import sys
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from firmware_interface import frames
+from firmware_interface.autopilot import commander as cmdr
+from firmware_interface.autopilot.commander import Commander
+from firmware_interface.autopilot.control import (
+    AttitudeController,
+    PositionController,
+    rot9_from_b3_yaw,
+)
+from firmware_interface.autopilot.estimator import (
+    AttitudeEstimator,
+    BootCalibration,
+    PositionEstimator,
+    quat_to_rot9,
+)
+from firmware_interface.autopilot.mixer import Mixer
+from firmware_interface.autopilot.offboard_api import GCS_RATES_HZ, ONBOARD_RATES_HZ, OffboardServer
+from firmware_interface.autopilot.params import AutopilotParams
+from firmware_interface.autopilot.sim_side import SimConnection
+from firmware_interface.link import Link
+from firmware_interface.px4_sim import Frame, SensorFields, decode, decode_hil_sensor
+from firmware_interface.scenario import Scenario
+from firmware_interface.signing import SigningConfig
+from firmware_interface.tap import Tap
+
+__all__ = ["Autopilot", "OffboardSetpoint"]
+
+_MSG_HIL_SENSOR = 107
+_MSG_HIL_GPS = 113
+_MSG_HIL_STATE_QUATERNION = 115
+_MSG_NAMED_VALUE_FLOAT = 251
+_MSG_ODOMETRY = 331
+_ARMED_IDLE = 0.001  # motor command at armed idle, as seen from PX4 SITL (PROTOCOLS.md s. 1)
+_SENSOR_STALE_US = 500_000
+_ALIGN_MIN_S = 2.0  # initial fast alignment before arming is allowed
+_FAILSAFE_TILT_RAD = math.radians(25.0)  # gentle braking in the failsafe modes (< 30 deg)
+_RECORD_US = 20_000  # 50 Hz records
+_IGNORE_ROLL_RATE, _IGNORE_PITCH_RATE, _IGNORE_YAW_RATE = 1, 2, 4
+_USE_THRUST_BODY, _IGNORE_THRUST, _IGNORE_ATTITUDE = 32, 64, 128
+
+
+@dataclass
+class OffboardSetpoint:
+    """The last offboard setpoint (NED / FRD), as PX4 keeps it between messages."""
+
+    kind: str = "none"  # "attitude" | "position"
+    q: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    rates: tuple[float | None, float | None, float | None] = (None, None, None)
+    thrust: float | None = None
+    use_attitude: bool = True
+    pos: tuple[float | None, float | None, float | None] = (None, None, None)
+    vel: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    acc: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw: float | None = None
+
+
+class Autopilot:
+    def __init__(
+        self,
+        scenario: Scenario,
+        *,
+        lockstep_companion: bool = False,
+        record_to: str | None = None,
+        out: Any = None,
+    ) -> None:
+        sc = scenario
+        self.sc = sc
+        self.out = out if out is not None else sys.stdout
+        self.params = AutopilotParams.from_scenario(sc)
+        g = sc.world.gravity_m_s2
+        self.g = g
+        w = sc.world
+        self.att = AttitudeEstimator(w.mag_field_ned_gauss, g, self.params.est_att_gain)
+        self.pos = PositionEstimator(
+            w.home_lat_deg, w.home_lon_deg, w.home_alt_m, g, self.params.est_pos_gain
+        )
+        self.cal = BootCalibration(g)
+        self.acc_frd = (0.0, 0.0, -g)
+        self.mixer = Mixer(sc.vehicle)
+        self.commander = Commander(self.params)
+        J = _inertia_with_arm(sc)
+        self.att_ctl = AttitudeController(J, self.params)
+        self.pos_ctl = PositionController(sc.mass_total_kg, self.mixer.thrust_max_n, g, self.params)
+        self.lockstep_companion = lockstep_companion or sc.autopilot.companion_lockstep
+        self.companion_timeout_s = sc.autopilot.companion_timeout_s
+        self.tap = Tap(record_to, source="autopilot")
+        # state
+        self.t_us = 0
+        self.t_ms = 0
+        self.last_t_us: int | None = None
+        self.R: tuple[float, ...] = quat_to_rot9(self.att.q)
+        self.last_sensor: Any = None
+        self.last_gps: dict[str, Any] | None = None
+        self.sensor_seen_us = {
+            "accel": -(1 << 62),
+            "gyro": -(1 << 62),
+            "mag": -(1 << 62),
+            "baro": -(1 << 62),
+        }
+        self.home_ned = [0.0, 0.0, 0.0]
+        self.home_set = False
+        self.sp = OffboardSetpoint()
+        self.R_d: tuple[float, ...] = self.R
+        self.att_sp_q = (1.0, 0.0, 0.0, 0.0)
+        self.omega_d = (0.0, 0.0, 0.0)
+        self.thrust_u = 0.0
+        self.hold_pos: list[float] = [0.0, 0.0, 0.0]
+        self.hold_yaw = 0.0
+        self._mode_seen: cmdr.Mode | None = None
+        self.servo = 0.0
+        self.motors = [0.0, 0.0, 0.0, 0.0]
+        self.controls = [0.0] * 16
+        self.arm_joint_rad: float | None = None
+        self.relay: list[Any] = []
+        self.ticks = 0
+        # companion lockstep
+        self.companion_stamp_ms = -1
+        self.companion_active = False
+        self.companion_timeouts = 0
+        # estimator error against truth (report only)
+        self.truth_q: tuple[float, float, float, float] | None = None
+        self.truth_pos: list[float] | None = None
+        self.err_att_sq = 0.0
+        self.err_pos_sq = 0.0
+        self.err_n = 0
+        self._last_record_us = -(1 << 62)
+        self._last_counters_us = -(1 << 62)
+        self.servers: list[OffboardServer] = []
+        self.sim: SimConnection | None = None
+
+    # ---- wiring ----------------------------------------------------------------------------
+
+    def attach(self, link: Link, name: str, gcs: bool = False) -> OffboardServer:
+        srv = OffboardServer(self, link, GCS_RATES_HZ if gcs else ONBOARD_RATES_HZ, name)
+        self.servers.append(srv)
+        return srv
+
+    # ---- commands from the offboard API -----------------------------------------------------
+
+    def arming_checks(self) -> tuple[bool, str]:
+        t = self.t_us
+        for name, seen in self.sensor_seen_us.items():
+            if t - seen > _SENSOR_STALE_US:
+                return False, f"{name} sensor missing"
+        if not self.cal.done:
+            return False, "sensor calibration running"
+        if not self.att.initialized or self.att.align_time_s < _ALIGN_MIN_S:
+            return False, "attitude estimate not aligned"
+        if not self.pos.converged:
+            return False, "position estimate not converged"
+        if self.pos.gps_fix < 3 and self.pos.last_gps_us >= 0:
+            return False, "no 3D GPS fix"
+        return True, "ok"
+
+    def sensor_health_bits(self) -> int:
+        from firmware_interface.autopilot import offboard_api as oa
+
+        t = self.t_us
+        bits = 0
+        s = self.sensor_seen_us
+        if t - s["gyro"] <= _SENSOR_STALE_US:
+            bits |= oa.S_GYRO
+        if t - s["accel"] <= _SENSOR_STALE_US:
+            bits |= oa.S_ACCEL
+        if t - s["mag"] <= _SENSOR_STALE_US:
+            bits |= oa.S_MAG
+        if t - s["baro"] <= _SENSOR_STALE_US:
+            bits |= oa.S_ABS_PRESSURE
+        if self.pos.gps_fix >= 3 and t - self.pos.last_gps_us <= 1_000_000:
+            bits |= oa.S_GPS
+        if self.att.initialized:
+            bits |= oa.S_AHRS
+        return bits
+
+    def cmd_arm(self, force: bool) -> tuple[bool, str]:
+        ok, why = self.arming_checks()
+        res = self.commander.arm(self.t_us, ok, why, force)
+        if res[0]:
+            self.att.fast_align = False
+            self.att.set_gain(self.params.est_att_gain)
+            self.home_ned = list(self.pos.pos)
+            self.home_set = True
+            self._reset_controllers()
+        return res
+
+    def cmd_set_mode(self, mode: cmdr.Mode) -> tuple[bool, str]:
+        return self.commander.set_mode(mode, self.t_us)
+
+    def cmd_set_actuator(self, p: tuple[float, ...]) -> None:
+        i = self.sc.arm.offboard_actuator_index - 1
+        v = p[i]
+        if not math.isnan(v):
+            self.servo = max(-1.0, min(1.0, float(v)))
+
+    def on_params_changed(self) -> None:
+        self.att.set_gain(self.params.est_att_gain) if not self.att.fast_align else None
+        k = self.params.est_pos_gain
+        self.pos.k_pos, self.pos.k_vel, self.pos.k_bias = k[0], k[1], k[2]
+
+    def on_attitude_target(self, msg: Any) -> None:
+        tm = msg.type_mask
+        sp = self.sp
+        sp.kind = "attitude"
+        sp.use_attitude = not tm & _IGNORE_ATTITUDE
+        if sp.use_attitude:
+            q = msg.q
+            n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+            if n > 1e-6 and math.isfinite(n):
+                sp.q = (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+        sp.rates = (
+            None if tm & _IGNORE_ROLL_RATE else msg.body_roll_rate,
+            None if tm & _IGNORE_PITCH_RATE else msg.body_pitch_rate,
+            None if tm & _IGNORE_YAW_RATE else msg.body_yaw_rate,
+        )
+        if not tm & _IGNORE_THRUST:
+            thr = -msg.thrust_body[2] if tm & _USE_THRUST_BODY else msg.thrust
+            if math.isfinite(thr):
+                sp.thrust = max(0.0, min(1.0, float(thr)))
+        self.commander.on_setpoint(self.t_us)
+        if msg.time_boot_ms > self.companion_stamp_ms:
+            self.companion_stamp_ms = msg.time_boot_ms
+        if self.lockstep_companion and not self.companion_active:
+            self.companion_active = True
+
+    def on_position_target(self, msg: Any) -> None:
+        tm = msg.type_mask
+        sp = self.sp
+        sp.kind = "position"
+        sp.pos = (
+            None if tm & 1 else msg.x,
+            None if tm & 2 else msg.y,
+            None if tm & 4 else msg.z,
+        )
+        sp.vel = (
+            0.0 if tm & 8 else msg.vx,
+            0.0 if tm & 16 else msg.vy,
+            0.0 if tm & 32 else msg.vz,
+        )
+        sp.acc = (
+            0.0 if tm & 64 else msg.afx,
+            0.0 if tm & 128 else msg.afy,
+            0.0 if tm & 256 else msg.afz,
+        )
+        sp.yaw = None if tm & 1024 else msg.yaw
+        self.commander.on_setpoint(self.t_us)
+
+    # ---- the plant side --------------------------------------------------------------------
+
+    def handle_frame(self, f: Frame) -> bool:
+        """One frame from the plant; True when it was a HIL_SENSOR (a tick ran)."""
+        mid = f.msgid
+        if mid == _MSG_HIL_SENSOR:
+            self.tick(f.payload)
+            return True
+        if mid == _MSG_HIL_GPS:
+            self._on_gps(decode(f).fields)
+        elif mid == _MSG_HIL_STATE_QUATERNION:
+            self._on_truth(decode(f).fields)
+        elif mid == _MSG_NAMED_VALUE_FLOAT:
+            m = decode(f).fields
+            if str(m["name"]) == "ARM_JOINT":
+                self.arm_joint_rad = float(m["value"])
+                from pymavlink.dialects.v20 import common as mav
+
+                self.relay.append(
+                    mav.MAVLink_named_value_float_message(self.t_ms, b"ARM_JOINT", m["value"])
+                )
+        elif mid == _MSG_ODOMETRY:
+            m = decode(f).fields
+            self.pos.mocap(
+                self.t_us, (m["x"], m["y"], m["z"]), 1.0 / max(1.0, self.sc.sensors.mocap_rate_hz)
+            )
+        return False
+
+    def _on_gps(self, m: dict[str, Any]) -> None:
+        self.last_gps = m
+        vel = None
+        if m["vn"] != 0 or m["ve"] != 0 or m["vd"] != 0 or m["vel"] != 65535:
+            vel = (m["vn"] * 0.01, m["ve"] * 0.01, m["vd"] * 0.01)
+        if vel is not None and m["fix_type"] >= 3:
+            self.att.gps_velocity(self.t_us, vel, self.g)
+        self.pos.gps(
+            self.t_us,
+            m["lat"] * 1e-7,
+            m["lon"] * 1e-7,
+            m["alt"] * 1e-3,
+            vel,
+            m["fix_type"],
+            m["satellites_visible"],
+        )
+        if not self.home_set and self.pos.converged:
+            self.home_ned = list(self.pos.pos)
+
+    def _on_truth(self, m: dict[str, Any]) -> None:
+        q = m["attitude_quaternion"]
+        self.truth_q = (q[0], q[1], q[2], q[3])
+        p = frames.geodetic_to_ned(
+            m["lat"] * 1e-7, m["lon"] * 1e-7, m["alt"] * 1e-3, *self.pos.home
+        )
+        self.truth_pos = [float(p[0]), float(p[1]), float(p[2])]
+
+    def tick(self, payload: bytes) -> None:
+        s = decode_hil_sensor(payload)
+        t = s.time_usec
+        dt = (
+            1.0 / self.sc.sensors.imu_rate_hz
+            if self.last_t_us is None
+            else (t - self.last_t_us) * 1e-6
+        )
+        if dt <= 0.0 or dt > 0.05:
+            dt = 1.0 / self.sc.sensors.imu_rate_hz
+        self.last_t_us = t
+        self.t_us = t
+        self.t_ms = t // 1000
+        self.ticks += 1
+        self.last_sensor = s
+        fu = s.fields_updated
+        seen = self.sensor_seen_us
+        if fu & SensorFields.ACCEL:
+            seen["accel"] = t
+        if fu & SensorFields.GYRO:
+            seen["gyro"] = t
+        mag = None
+        if fu & SensorFields.MAG:
+            seen["mag"] = t
+            mag = s.mag_frd_gauss
+        acc = s.acc_frd
+        cal = self.cal
+        if not cal.done and not self.commander.armed and cal.add(t, acc, s.gyro_frd):
+            self.att.bias = list(cal.gyro_bias)
+            self.att.initialized = False  # re-align from the calibrated accelerometer
+        off = cal.acc_offset
+        acc = (acc[0] - off[0], acc[1] - off[1], acc[2] - off[2])
+        self.acc_frd = acc
+        att = self.att
+        att.t_us = t
+        att.update(dt, s.gyro_frd, acc, mag)
+        R = quat_to_rot9(att.q)
+        self.R = R
+        pos = self.pos
+        pos.predict(dt, R, acc)
+        if fu & SensorFields.ABS_PRESSURE:
+            seen["baro"] = t
+            pos.baro(t, s.abs_pressure_hpa)
+        c = self.commander
+        alt = self.home_ned[2] - pos.pos[2]
+        c.update(t, alt, pos.vel, self.thrust_u, self.pos_ctl.hover_u)
+        self._control(dt)
+        sim = self.sim
+        if sim is not None:
+            sim.send_actuators(t, self.controls, c.armed)
+        self._record(t)
+
+    # ---- control -------------------------------------------------------------------------
+
+    def _reset_controllers(self) -> None:
+        self.att_ctl.reset()
+        self.pos_ctl.reset()
+
+    def euler(self) -> tuple[float, float, float]:
+        R = self.R
+        return (
+            math.atan2(R[7], R[8]),
+            -math.asin(max(-1.0, min(1.0, R[6]))),
+            math.atan2(R[3], R[0]),
+        )
+
+    def _control(self, dt: float) -> None:
+        c = self.commander
+        mode = c.mode
+        if mode is not self._mode_seen:
+            # Entering a mode: hold where we are, heading kept (PX4's hold at the current point).
+            self.hold_pos = list(self.pos.pos)
+            self.hold_yaw = self.euler()[2]
+            if mode is cmdr.TAKEOFF:
+                self.hold_pos[2] = self.home_ned[2] - self.params.takeoff_alt_m
+            if self._mode_seen is not None:
+                self.tap.text(
+                    self.t_us,
+                    "autopilot/mode",
+                    mode.name,
+                    why=c.failsafe_reason if c.failsafe else "",
+                )
+            self._mode_seen = mode
+        if not c.armed:
+            self.motors = [0.0, 0.0, 0.0, 0.0]
+            self.thrust_u = 0.0
+            self._reset_controllers()
+            self._outputs()
+            return
+        R = self.R
+        omega = self.att.omega_frd
+        omega_d = (0.0, 0.0, 0.0)
+        integrate = not c.landed
+        p = self.params
+        if mode is cmdr.OFFBOARD and self.sp.kind == "attitude":
+            sp = self.sp
+            if sp.use_attitude:
+                R_d = quat_to_rot9(sp.q)
+            else:
+                R_d = R  # rates only: the attitude error is zero by construction
+            omega_d = (sp.rates[0] or 0.0, sp.rates[1] or 0.0, sp.rates[2] or 0.0)
+            u = sp.thrust if sp.thrust is not None else self.thrust_u
+            # An idle vehicle on the ground must not wind up its integrator against the ground.
+            integrate = integrate and u > 0.5 * self.pos_ctl.hover_u
+        elif mode is cmdr.OFFBOARD and self.sp.kind == "position":
+            sp = self.sp
+            yaw = sp.yaw if sp.yaw is not None and math.isfinite(sp.yaw) else self.hold_yaw
+            R_d, u = self.pos_ctl.update(
+                dt, self.pos.pos, self.pos.vel, R, sp.pos, sp.vel, sp.acc, yaw, integrate
+            )
+        elif mode is cmdr.OFFBOARD:
+            R_d, u = R, 0.0
+        else:
+            if c.landed and mode is not cmdr.TAKEOFF:
+                R_d, u = R, 0.0
+                integrate = False
+            else:
+                hp = self.hold_pos
+                vel_ff = (0.0, 0.0, 0.0)
+                pos_sp: tuple[float | None, float | None, float | None] = (hp[0], hp[1], hp[2])
+                if mode is cmdr.LAND:
+                    pos_sp = (hp[0], hp[1], None)
+                    vel_ff = (0.0, 0.0, p.land_speed_m_s)
+                tilt = p.tilt_max_rad
+                p.tilt_max_rad = min(tilt, _FAILSAFE_TILT_RAD) if c.failsafe else tilt
+                R_d, u = self.pos_ctl.update(
+                    dt,
+                    self.pos.pos,
+                    self.pos.vel,
+                    R,
+                    pos_sp,
+                    vel_ff,
+                    (0.0, 0.0, 0.0),
+                    self.hold_yaw,
+                    integrate,
+                )
+                p.tilt_max_rad = tilt
+                if mode is cmdr.TAKEOFF and abs(self.pos.pos[2] - hp[2]) < 0.1:
+                    c.set_mode(cmdr.LOITER, self.t_us)
+        self.R_d = R_d
+        self.omega_d = omega_d
+        self.thrust_u = u
+        M = self.att_ctl.update(dt, R, omega, R_d, omega_d, integrate)
+        if u <= 0.0 and not integrate and c.landed:
+            M = (0.0, 0.0, 0.0)  # idle on the ground: no differential thrust
+        cmds = self.mixer.mix(u, M[0], M[1], M[2])
+        self.motors = [ci if ci > _ARMED_IDLE else _ARMED_IDLE for ci in cmds]
+        self._outputs()
+
+    def _outputs(self) -> None:
+        ctl = self.controls
+        m = self.motors
+        ctl[0], ctl[1], ctl[2], ctl[3] = m[0], m[1], m[2], m[3]
+        ctl[self.sc.arm.channel] = self.servo
+
+    # ---- records -------------------------------------------------------------------------
+
+    def _record(self, t: int) -> None:
+        tq = self.truth_q
+        if tq is not None:
+            q = self.att.q
+            d = abs(q[0] * tq[0] + q[1] * tq[1] + q[2] * tq[2] + q[3] * tq[3])
+            ang = 2.0 * math.acos(min(1.0, d))
+            tp = self.truth_pos
+            assert tp is not None
+            pp = self.pos.pos
+            e2 = (pp[0] - tp[0]) ** 2 + (pp[1] - tp[1]) ** 2 + (pp[2] - tp[2]) ** 2
+            if self.commander.armed:
+                self.err_att_sq += ang * ang
+                self.err_pos_sq += e2
+                self.err_n += 1
+        tap = self.tap
+        if not tap.enabled or t - self._last_record_us < _RECORD_US:
+            return
+        self._last_record_us = t
+        c = self.commander
+        pp = self.pos.pos
+        tap.log(t, "autopilot/armed", 1 if c.armed else 0)
+        tap.log(t, "autopilot/est/pos_w", [pp[0], -pp[1], -pp[2]])
+        q = self.att.q
+        tap.log(t, "autopilot/est/quat_w_b", [q[0], q[1], -q[2], -q[3]])
+        tap.log(t, "autopilot/motors", list(self.motors))
+        tap.log(t, "autopilot/thrust_u", self.thrust_u)
+        if tq is not None:
+            tap.log(t, "autopilot/est/att_err_deg", math.degrees(ang))
+            tap.log(t, "autopilot/est/pos_err_m", math.sqrt(e2))
+        if t - self._last_counters_us >= 1_000_000:
+            self._last_counters_us = t
+            for srv in self.servers:
+                tap.log(t, f"autopilot/link/{srv.name}", 0, counters=srv.link.counters.as_dict())
+
+    def estimator_report(self) -> tuple[float, float, int]:
+        """(attitude RMS deg, position RMS m, samples) over the armed time, against truth."""
+        n = self.err_n
+        if n == 0:
+            return math.nan, math.nan, 0
+        return math.degrees(math.sqrt(self.err_att_sq / n)), math.sqrt(self.err_pos_sq / n), n
+
+    # ---- the loop --------------------------------------------------------------------------
+
+    def run(self, sim: SimConnection) -> int:
+        self.sim = sim
+        self.tap.text(0, "autopilot/mode", self.commander.mode.name, why="boot")
+        fds = [sim.fileno(), *[s.link.fileno() for s in self.servers]]
+        by_fd = {s.link.fileno(): s for s in self.servers}
+        from firmware_interface.autopilot.sim_side import SimClosedError
+
+        try:
+            while True:
+                r, _, _ = select.select(fds, [], [], 1.0)
+                for fd in r:
+                    srv = by_fd.get(fd)
+                    if srv is not None:
+                        srv.service()
+                if sim.fileno() in r:
+                    for f in sim.read():
+                        if self.handle_frame(f):
+                            self._after_tick()
+        except SimClosedError as exc:
+            print(f"udt-autopilot: {exc}; exiting", file=self.out, flush=True)
+        finally:
+            self.close()
+        return 0
+
+    def _after_tick(self) -> None:
+        imu_sent = False
+        ev = self.commander.events
+        if ev:
+            for srv in self.servers:
+                for text in ev:
+                    srv.status_text(text)
+            ev.clear()
+        relay = self.relay
+        for i, srv in enumerate(self.servers):
+            if relay and i == 0:
+                srv.pending.extend(relay)
+            if srv.tick(self.t_us) and i == 0:
+                imu_sent = True
+        relay.clear()
+        if imu_sent and self.lockstep_companion and self.companion_active:
+            self._wait_companion(self.t_ms)
+
+    def _wait_companion(self, stamp_ms: int) -> None:
+        """Block until the companion's setpoint for stamp_ms arrived (companion lockstep)."""
+        srv = self.servers[0]
+        deadline = time.monotonic() + self.companion_timeout_s
+        while self.companion_stamp_ms < stamp_ms:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                # Give up on it: the sim-time offboard-loss failsafe takes over; a new
+                # setpoint re-enables the lockstep.
+                self.companion_active = False
+                self.companion_timeouts += 1
+                print(
+                    f"udt-autopilot: companion silent for {self.companion_timeout_s} s "
+                    f"(waiting for time_boot_ms {stamp_ms}); not waiting for it any more",
+                    file=self.out,
+                    flush=True,
+                )
+                return
+            srv.service(remaining)
+
+    def close(self) -> None:
+        a, p, n = self.estimator_report()
+        if n:
+            print(
+                f"udt-autopilot: estimator error vs truth while armed: attitude {a:.3f} deg RMS, "
+                f"position {p:.3f} m RMS ({n} ticks)",
+                file=self.out,
+                flush=True,
+            )
+        self.tap.close()
+        for s in self.servers:
+            s.link.close()
+        if self.sim is not None:
+            self.sim.close()
+
+
+def _inertia_with_arm(sc: Scenario) -> tuple[float, float, float]:
+    """Body inertia plus the arm as a rod hanging along body z (alpha = 0), about the body CoG.
+
+    The controller's gains are bandwidths scaled by J; the 0.08 kg link 0.3 m out almost doubles
+    J_xx and J_yy of the 0.68 kg Hummingbird, so leaving it out would halve the roll bandwidth.
+    """
+    J = sc.vehicle.inertia_kgm2
+    a = sc.arm
+    d = a.joint_offset_m + a.cog_m
+    rod = a.mass_kg * a.length_m**2 / 12.0
+    extra = a.mass_kg * d * d + rod
+    return (J[0] + extra, J[1] + extra, J[2])
+
+
+def make_signing(path: str | None, link_id: int) -> SigningConfig | None:
+    return None if path is None else SigningConfig.from_file(path, link_id=link_id)
+
+
+__all__ += ["make_signing", "rot9_from_b3_yaw"]

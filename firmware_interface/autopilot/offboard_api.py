@@ -1,0 +1,530 @@
+"""The offboard / GCS MAVLink server side of the simulated autopilot (PROTOCOLS.md section 2).
+
+Serves what PX4 serves on its onboard link (14540) and GCS link (14550): HEARTBEAT from
+sysid 1 / compid 1 with PX4's custom_mode, a COMMAND_ACK for every COMMAND_LONG / COMMAND_INT
+addressed to it (UNSUPPORTED for what it does not implement), PING and TIMESYNC answers,
+telemetry streams at PX4's default rates, changeable with MAV_CMD_SET_MESSAGE_INTERVAL,
+SET_ATTITUDE_TARGET and SET_POSITION_TARGET_LOCAL_NED setpoints with PX4's type_mask meaning,
+and the PARAM protocol over ``params.PARAM_TABLE``.
+
+Streams are scheduled on sim time (one check per HIL_SENSOR tick) and HIGHRES_IMU goes last
+among a tick's messages, which the companion lockstep relies on (docs/INTERFACES.md).
+Every message is handed to its handler through ``link.Dispatcher`` (no recv_match).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+from pymavlink.dialects.v20 import common as mav
+
+from firmware_interface.autopilot import commander as cmdr
+from firmware_interface.autopilot import params as prm
+from firmware_interface.frames import ned_to_geodetic
+from firmware_interface.link import Dispatcher, Link
+
+if TYPE_CHECKING:
+    from firmware_interface.autopilot.app import Autopilot
+
+__all__ = ["GCS_RATES_HZ", "ONBOARD_RATES_HZ", "OffboardServer", "StreamTable"]
+
+SYSID = 1
+COMPID = 1
+_MAV_TYPE_QUADROTOR = 2
+_MAV_AUTOPILOT_PX4 = 12
+_FORCE_MAGIC = 21196.0
+
+# MAV_RESULT
+ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+
+# Message ids of the streams.
+M_HEARTBEAT = 0
+M_SYS_STATUS = 1
+M_GPS_RAW_INT = 24
+M_ATTITUDE = 30
+M_ATTITUDE_QUATERNION = 31
+M_LOCAL_POSITION_NED = 32
+M_GLOBAL_POSITION_INT = 33
+M_ATTITUDE_TARGET = 83
+M_HIGHRES_IMU = 105
+M_TIMESYNC = 111
+M_AUTOPILOT_VERSION = 148
+M_HOME_POSITION = 242
+M_EXTENDED_SYS_STATE = 245
+M_ODOMETRY = 331
+M_ACTUATOR_OUTPUT_STATUS = 375
+
+#: PX4's onboard-link defaults (PROTOCOLS.md section 2) plus what MAVSDK and the companion use.
+ONBOARD_RATES_HZ: dict[int, float] = {
+    M_HEARTBEAT: 1.0,
+    M_SYS_STATUS: 1.0,
+    M_EXTENDED_SYS_STATE: 1.0,
+    M_HOME_POSITION: 0.5,
+    M_GPS_RAW_INT: 5.0,
+    M_GLOBAL_POSITION_INT: 10.0,
+    M_ATTITUDE: 100.0,
+    M_ATTITUDE_QUATERNION: 50.0,
+    M_LOCAL_POSITION_NED: 30.0,
+    M_ODOMETRY: 30.0,
+    M_ATTITUDE_TARGET: 10.0,
+    M_ACTUATOR_OUTPUT_STATUS: 50.0,
+    M_TIMESYNC: 10.0,
+    M_HIGHRES_IMU: 50.0,
+}
+#: A lighter GCS set (PX4's "normal" mode rates).
+GCS_RATES_HZ: dict[int, float] = {
+    M_HEARTBEAT: 1.0,
+    M_SYS_STATUS: 1.0,
+    M_EXTENDED_SYS_STATE: 1.0,
+    M_HOME_POSITION: 0.5,
+    M_GPS_RAW_INT: 1.0,
+    M_GLOBAL_POSITION_INT: 5.0,
+    M_ATTITUDE: 20.0,
+    M_ATTITUDE_QUATERNION: 0.0,
+    M_LOCAL_POSITION_NED: 5.0,
+    M_ODOMETRY: 0.0,
+    M_ATTITUDE_TARGET: 2.0,
+    M_ACTUATOR_OUTPUT_STATUS: 2.0,
+    M_TIMESYNC: 1.0,
+    M_HIGHRES_IMU: 0.0,
+}
+
+# SYS_STATUS sensor bits (MAV_SYS_STATUS_SENSOR)
+S_GYRO, S_ACCEL, S_MAG, S_ABS_PRESSURE, S_GPS = 0x1, 0x2, 0x4, 0x8, 0x20
+S_ATTITUDE, S_YAW_POSITION, S_Z_ALTITUDE, S_XY_POSITION, S_MOTORS = (
+    0x1000,
+    0x2000,
+    0x4000,
+    0x8000,
+    0x8000,
+)
+S_PREARM = 0x10000000
+S_AHRS = 0x200000
+
+# MAV_PROTOCOL_CAPABILITY
+_CAPS = (
+    mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mav.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+    | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+)
+# PX4 1.14.0 official release, as PX4 encodes flight_sw_version (major, minor, patch, type).
+_SW_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255
+
+
+class StreamTable:
+    """Message intervals on sim time; ``due(t)`` lists the messages to send this tick."""
+
+    def __init__(self, defaults_hz: dict[int, float]) -> None:
+        self.defaults_us = {k: (round(1e6 / v) if v > 0 else -1) for k, v in defaults_hz.items()}
+        self.interval_us: dict[int, int] = dict(self.defaults_us)
+        self.next_us: dict[int, int] = {k: 0 for k in self.interval_us}
+        self._order: list[int] = []
+        self._min_next = 0
+        self._reorder()
+
+    def _reorder(self) -> None:
+        active = [k for k, v in self.interval_us.items() if v > 0]
+        # HIGHRES_IMU last: the companion steps on it (docs/INTERFACES.md, companion lockstep).
+        active.sort(key=lambda k: (k == M_HIGHRES_IMU, k))
+        self._order = active
+        self._min_next = min((self.next_us[k] for k in active), default=1 << 62)
+
+    def set_interval(self, msgid: int, interval_us: int, t_us: int) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL semantics: -1 disables, 0 restores the default."""
+        if interval_us == 0:
+            interval_us = self.defaults_us.get(msgid, -1)
+        self.interval_us[msgid] = interval_us if interval_us > 0 else -1
+        self.next_us[msgid] = t_us
+        self._reorder()
+
+    def due(self, t_us: int) -> list[int]:
+        if t_us < self._min_next:
+            return []
+        out = []
+        nxt = self.next_us
+        mn = 1 << 62
+        for k in self._order:
+            n = nxt[k]
+            if t_us >= n:
+                out.append(k)
+                iv = self.interval_us[k]
+                n += iv
+                # Fell behind (a pause, or a rate faster than the tick): restart from now.
+                if n <= t_us:
+                    n = t_us + iv
+                nxt[k] = n
+            if n < mn:
+                mn = n
+        self._min_next = mn
+        return out
+
+
+class OffboardServer:
+    """One MAVLink link of the autopilot (the onboard API or the GCS)."""
+
+    def __init__(self, ap: Autopilot, link: Link, rates_hz: dict[int, float], name: str) -> None:
+        self.ap = ap
+        self.link = link
+        self.name = name
+        self.streams = StreamTable(rates_hz)
+        self.pending: list[Any] = []  # messages to send with the next tick's streams
+        self.commands = 0
+        self.acks_sent = 0
+        self.setpoints_rejected = 0
+        self.peer_sysid: int | None = None
+        d = Dispatcher()
+        self.dispatcher = d
+        d.on("HEARTBEAT", self._on_heartbeat)
+        d.on("COMMAND_LONG", self._on_command_long)
+        d.on("COMMAND_INT", self._on_command_int)
+        d.on("SET_ATTITUDE_TARGET", self._on_attitude_target)
+        d.on("SET_POSITION_TARGET_LOCAL_NED", self._on_position_target)
+        d.on("PING", self._on_ping)
+        d.on("TIMESYNC", self._on_timesync)
+        d.on("PARAM_REQUEST_LIST", self._on_param_request_list)
+        d.on("PARAM_REQUEST_READ", self._on_param_request_read)
+        d.on("PARAM_SET", self._on_param_set)
+        self._builders: dict[int, Callable[[], Any]] = {
+            M_HEARTBEAT: self.heartbeat,
+            M_SYS_STATUS: self.sys_status,
+            M_EXTENDED_SYS_STATE: self.extended_sys_state,
+            M_HOME_POSITION: self.home_position,
+            M_GPS_RAW_INT: self.gps_raw_int,
+            M_GLOBAL_POSITION_INT: self.global_position_int,
+            M_ATTITUDE: self.attitude,
+            M_ATTITUDE_QUATERNION: self.attitude_quaternion,
+            M_LOCAL_POSITION_NED: self.local_position_ned,
+            M_ODOMETRY: self.odometry,
+            M_ATTITUDE_TARGET: self.attitude_target,
+            M_ACTUATOR_OUTPUT_STATUS: self.actuator_output_status,
+            M_TIMESYNC: self.timesync_request,
+            M_HIGHRES_IMU: self.highres_imu,
+            M_AUTOPILOT_VERSION: self.autopilot_version,
+        }
+
+    # ---- I/O -------------------------------------------------------------------------------
+
+    def service(self, timeout: float = 0.0) -> int:
+        """Read and dispatch everything that arrived; returns the number of messages."""
+        msgs = self.link.poll(timeout)
+        if msgs:
+            self.dispatcher.dispatch(msgs)
+        return len(msgs)
+
+    def tick(self, t_us: int) -> bool:
+        """Send this tick's due streams (HIGHRES_IMU last); True when HIGHRES_IMU went out."""
+        due = self.streams.due(t_us)
+        if not due and not self.pending:
+            return False
+        out = self.pending
+        self.pending = []
+        b = self._builders
+        for k in due:
+            out.append(b[k]())
+        self.link.send_many(out)
+        return bool(due) and due[-1] == M_HIGHRES_IMU
+
+    def status_text(self, text: str, severity: int = mav.MAV_SEVERITY_INFO) -> None:
+        """Queue a STATUSTEXT for the next tick (PX4 reports arming and failsafes this way)."""
+        self.pending.append(mav.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0))
+
+    # ---- builders ------------------------------------------------------------------------
+
+    def heartbeat(self) -> Any:
+        c = self.ap.commander
+        base = 1 | (128 if c.armed else 0)
+        status = (
+            (mav.MAV_STATE_CRITICAL if c.failsafe else mav.MAV_STATE_ACTIVE)
+            if c.armed
+            else mav.MAV_STATE_STANDBY
+        )
+        return mav.MAVLink_heartbeat_message(
+            _MAV_TYPE_QUADROTOR, _MAV_AUTOPILOT_PX4, base, c.mode.custom_mode, status, 3
+        )
+
+    def sys_status(self) -> Any:
+        ap = self.ap
+        present = S_GYRO | S_ACCEL | S_MAG | S_ABS_PRESSURE | S_GPS | S_AHRS | S_PREARM
+        health = ap.sensor_health_bits()
+        ok, _ = ap.arming_checks()
+        if ok:
+            health |= S_PREARM
+        return mav.MAVLink_sys_status_message(
+            present, present, health, 250, 16200, -1, 100, 0, 0, 0, 0, 0, 0
+        )
+
+    def extended_sys_state(self) -> Any:
+        return mav.MAVLink_extended_sys_state_message(0, self.ap.commander.landed_state())
+
+    def home_position(self) -> Any:
+        ap = self.ap
+        h = ap.home_ned
+        lat, lon, alt = ned_to_geodetic(h, *ap.pos.home)
+        return mav.MAVLink_home_position_message(
+            int(lat * 1e7), int(lon * 1e7), int(alt * 1000), h[0], h[1], h[2],
+            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, ap.t_us,
+        )  # fmt: skip
+
+    def gps_raw_int(self) -> Any:
+        g = self.ap.last_gps
+        if g is None:
+            return mav.MAVLink_gps_raw_int_message(
+                self.ap.t_us, 0, 0, 0, 0, 65535, 65535, 65535, 65535, 0
+            )
+        return mav.MAVLink_gps_raw_int_message(
+            self.ap.t_us, g["fix_type"], g["lat"], g["lon"], g["alt"], g["eph"], g["epv"],
+            g["vel"], g["cog"], g["satellites_visible"],
+        )  # fmt: skip
+
+    def global_position_int(self) -> Any:
+        ap = self.ap
+        p, v = ap.pos.pos, ap.pos.vel
+        lat, lon, alt = ned_to_geodetic(p, *ap.pos.home)
+        yaw = ap.euler()[2]
+        hdg = round(math.degrees(yaw) % 360.0 * 100) % 36000
+        return mav.MAVLink_global_position_int_message(
+            ap.t_ms, int(lat * 1e7), int(lon * 1e7), int(alt * 1000),
+            int((ap.home_ned[2] - p[2]) * 1000),
+            _i16(v[0] * 100), _i16(v[1] * 100), _i16(v[2] * 100), hdg,
+        )  # fmt: skip
+
+    def attitude(self) -> Any:
+        ap = self.ap
+        r, p, y = ap.euler()
+        w = ap.att.omega_frd
+        return mav.MAVLink_attitude_message(ap.t_ms, r, p, y, w[0], w[1], w[2])
+
+    def attitude_quaternion(self) -> Any:
+        ap = self.ap
+        q = ap.att.q
+        w = ap.att.omega_frd
+        return mav.MAVLink_attitude_quaternion_message(
+            ap.t_ms, q[0], q[1], q[2], q[3], w[0], w[1], w[2], [0.0, 0.0, 0.0, 0.0]
+        )
+
+    def local_position_ned(self) -> Any:
+        ap = self.ap
+        p, v = ap.pos.pos, ap.pos.vel
+        return mav.MAVLink_local_position_ned_message(ap.t_ms, p[0], p[1], p[2], v[0], v[1], v[2])
+
+    def odometry(self) -> Any:
+        ap = self.ap
+        p, v = ap.pos.pos, ap.pos.vel
+        R = ap.R
+        # PX4 sends the velocity in the child frame (body FRD): v_b = R^T v_NED.
+        vb = (
+            R[0] * v[0] + R[3] * v[1] + R[6] * v[2],
+            R[1] * v[0] + R[4] * v[1] + R[7] * v[2],
+            R[2] * v[0] + R[5] * v[1] + R[8] * v[2],
+        )
+        w = ap.att.omega_frd
+        nan21 = [math.nan] * 21
+        return mav.MAVLink_odometry_message(
+            ap.t_us, mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_BODY_FRD, p[0], p[1], p[2],
+            list(ap.att.q), vb[0], vb[1], vb[2], w[0], w[1], w[2], nan21, nan21, 0, 0, 100,
+        )  # fmt: skip
+
+    def attitude_target(self) -> Any:
+        ap = self.ap
+        sp = ap.att_sp_q
+        wd = ap.omega_d
+        return mav.MAVLink_attitude_target_message(
+            ap.t_ms, 0, list(sp), wd[0], wd[1], wd[2], ap.thrust_u
+        )
+
+    def actuator_output_status(self) -> Any:
+        ap = self.ap
+        act = [*ap.controls, *([0.0] * 16)]
+        return mav.MAVLink_actuator_output_status_message(ap.t_us, (1 << 16) - 1, act)
+
+    def timesync_request(self) -> Any:
+        return mav.MAVLink_timesync_message(0, self.ap.t_us * 1000, 0, 0)
+
+    def highres_imu(self) -> Any:
+        ap = self.ap
+        s = ap.last_sensor
+        w = ap.att.omega_frd
+        if s is None:
+            return mav.MAVLink_highres_imu_message(ap.t_us, *([0.0] * 13), 0, 0)
+        a, m = ap.acc_frd, s.mag_frd_gauss
+        return mav.MAVLink_highres_imu_message(
+            ap.t_us, a[0], a[1], a[2], w[0], w[1], w[2], m[0], m[1], m[2],
+            s.abs_pressure_hpa, s.diff_pressure_hpa, s.pressure_alt_m, s.temperature_c,
+            0x1FFF, 0,
+        )  # fmt: skip
+
+    def autopilot_version(self) -> Any:
+        return mav.MAVLink_autopilot_version_message(
+            _CAPS, _SW_VERSION, 0, 0, 0, b"\x00" * 8, b"\x00" * 8, b"\x00" * 8,
+            0x26AC, 0x0011, 0x5544545349544C, [0] * 18,
+        )  # fmt: skip
+
+    # ---- handlers ------------------------------------------------------------------------
+
+    def _for_us(self, msg: Any) -> bool:
+        ts = getattr(msg, "target_system", 0)
+        tc = getattr(msg, "target_component", 0)
+        return ts in (0, SYSID) and tc in (0, COMPID)
+
+    def _on_heartbeat(self, msg: Any) -> None:
+        self.peer_sysid = msg.get_srcSystem()
+
+    def _ack(self, msg: Any, command: int, result: int) -> None:
+        self.acks_sent += 1
+        self.link.send(
+            mav.MAVLink_command_ack_message(
+                command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            )
+        )
+
+    def _on_command_long(self, msg: Any) -> None:
+        if not self._for_us(msg):
+            return
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        self._command(msg, msg.command, p)
+
+    def _on_command_int(self, msg: Any) -> None:
+        if not self._for_us(msg):
+            return
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+        self._command(msg, msg.command, p)
+
+    def _command(self, msg: Any, command: int, p: tuple[float, ...]) -> None:
+        self.commands += 1
+        ap = self.ap
+        c = ap.commander
+        t = ap.t_us
+        after: Any = None
+        if command == mav.MAV_CMD_COMPONENT_ARM_DISARM:
+            force = abs(p[1] - _FORCE_MAGIC) < 0.5
+            if p[0] > 0.5:
+                ok, why = ap.cmd_arm(force)
+            else:
+                ok, why = c.disarm(t, force)
+            result = ACCEPTED if ok else TEMP_REJECTED
+            if not ok:
+                self._status(why, mav.MAV_SEVERITY_CRITICAL)
+        elif command == mav.MAV_CMD_DO_SET_MODE:
+            mode = cmdr.mode_from_custom(int(p[1]), int(p[2])) if int(p[0]) & 1 else None
+            if mode is None:
+                result = UNSUPPORTED
+            else:
+                ok, why = ap.cmd_set_mode(mode)
+                result = ACCEPTED if ok else DENIED
+                if not ok:
+                    self._status(why, mav.MAV_SEVERITY_CRITICAL)
+        elif command == mav.MAV_CMD_NAV_LAND:
+            ok, _ = ap.cmd_set_mode(cmdr.LAND)
+            result = ACCEPTED if ok else DENIED
+        elif command == mav.MAV_CMD_NAV_TAKEOFF:
+            ok, _ = ap.cmd_set_mode(cmdr.TAKEOFF)
+            result = ACCEPTED if ok else DENIED
+        elif command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
+            msgid = int(p[0])
+            if msgid in self._builders and msgid != M_AUTOPILOT_VERSION:
+                self.streams.set_interval(msgid, int(p[1]), t)
+                result = ACCEPTED
+            else:
+                result = UNSUPPORTED
+        elif command == mav.MAV_CMD_REQUEST_MESSAGE:
+            b = self._builders.get(int(p[0]))
+            result = ACCEPTED if b is not None else UNSUPPORTED
+            after = b() if b is not None else None
+        elif command == mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            result = ACCEPTED
+            after = self.autopilot_version()
+        elif command == mav.MAV_CMD_GET_HOME_POSITION:
+            result = ACCEPTED
+            after = self.home_position()
+        elif command == mav.MAV_CMD_DO_SET_ACTUATOR:
+            ap.cmd_set_actuator(p[:6])
+            result = ACCEPTED
+        else:
+            result = UNSUPPORTED
+        self._ack(msg, command, result)
+        if after is not None:
+            self.link.send(after)
+
+    def _status(self, text: str, severity: int) -> None:
+        self.link.send(mav.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0))
+
+    def _on_attitude_target(self, msg: Any) -> None:
+        if not self._for_us(msg):
+            self.setpoints_rejected += 1
+            return
+        self.ap.on_attitude_target(msg)
+
+    def _on_position_target(self, msg: Any) -> None:
+        if not self._for_us(msg) or msg.coordinate_frame != mav.MAV_FRAME_LOCAL_NED:
+            self.setpoints_rejected += 1
+            return
+        self.ap.on_position_target(msg)
+
+    def _on_ping(self, msg: Any) -> None:
+        if msg.target_system == 0:  # a request; answers carry the requester as target
+            self.link.send(
+                mav.MAVLink_ping_message(
+                    msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
+                )
+            )
+
+    def _on_timesync(self, msg: Any) -> None:
+        if msg.tc1 == 0:
+            self.link.send(
+                mav.MAVLink_timesync_message(
+                    self.ap.t_us * 1000, msg.ts1, msg.get_srcSystem(), msg.get_srcComponent()
+                )
+            )
+
+    def _param_value(self, name: str, index: int) -> Any:
+        v = prm.get_param(self.ap.params, name)
+        return mav.MAVLink_param_value_message(
+            name.encode(), v, mav.MAV_PARAM_TYPE_REAL32, len(prm.PARAM_TABLE), index
+        )
+
+    def _on_param_request_list(self, msg: Any) -> None:
+        if not self._for_us(msg):
+            return
+        names = prm.param_names()
+        self.link.send_many([self._param_value(n, i) for i, n in enumerate(names)])
+
+    def _on_param_request_read(self, msg: Any) -> None:
+        if not self._for_us(msg):
+            return
+        names = prm.param_names()
+        name = _param_id(msg.param_id)
+        if msg.param_index >= 0:
+            if msg.param_index < len(names):
+                self.link.send(self._param_value(names[msg.param_index], msg.param_index))
+            return
+        if name in names:
+            self.link.send(self._param_value(name, names.index(name)))
+
+    def _on_param_set(self, msg: Any) -> None:
+        if not self._for_us(msg):
+            return
+        names = prm.param_names()
+        name = _param_id(msg.param_id)
+        if name not in names:
+            return  # PX4 ignores unknown names (the sender times out)
+        try:
+            prm.set_param(self.ap.params, name, float(msg.param_value))
+        except prm.ParamError as exc:
+            self._status(str(exc), mav.MAV_SEVERITY_WARNING)
+        self.ap.on_params_changed()
+        # PARAM_VALUE answers with the value in effect (the old one when refused).
+        self.link.send(self._param_value(name, names.index(name)))
+
+
+def _param_id(raw: Any) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return str(raw).split("\x00", 1)[0]
+
+
+def _i16(v: float) -> int:
+    return max(-32768, min(32767, int(v)))

@@ -1,0 +1,120 @@
+"""The autopilot closed-loop in-process against the synthetic rigid-body plant (no sockets).
+
+Estimator, commander, controllers and mixer together: arming checks, OFFBOARD entry rules,
+attitude hold in a climb, the offboard-loss failsafe (hold and land), landing and auto-disarm.
+The project's PyBullet plant is flown by tests/integration/test_autopilot_*.py.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mav
+
+from firmware_interface import frames
+from firmware_interface.autopilot import commander as cmdr
+from firmware_interface.autopilot.app import Autopilot
+from firmware_interface.autopilot.synthetic import SyntheticPlant
+from firmware_interface.px4_sim import FrameParser
+from firmware_interface.scenario import Scenario, load_case
+
+
+class Rig:
+    def __init__(self, sc: Scenario, seed: int = 3) -> None:
+        self.ap = Autopilot(sc)
+        self.pl = SyntheticPlant(sc, seed=seed)
+        self.fp = FrameParser()
+        self.max_tilt_deg = 0.0
+
+    def run(self, seconds: float, sp: object | None = None, every: int = 5) -> None:
+        for k in range(round(seconds * 250)):
+            for f in self.fp.feed(b"".join(self.pl.frames())):
+                self.ap.handle_frame(f)
+            if sp is not None and k % every == 0:
+                self.ap.on_attitude_target(sp)
+            self.pl.step(self.ap.controls)
+            self.max_tilt_deg = max(self.max_tilt_deg, self.tilt_deg())
+
+    def tilt_deg(self) -> float:
+        return math.degrees(math.acos(max(-1.0, min(1.0, self.pl.R[2, 2]))))
+
+    def run_until(self, cond, timeout_s: float, sp: object | None = None) -> float:  # type: ignore[no-untyped-def]
+        t0 = self.pl.t_us
+        while not cond():
+            assert (self.pl.t_us - t0) * 1e-6 < timeout_s, "condition not reached in sim time"
+            self.run(0.004, sp)
+        return (self.pl.t_us - t0) * 1e-6
+
+
+def att_sp(roll_deg: float, thrust: float) -> object:
+    q = frames.rot_to_quat(frames.euler_to_rot(math.radians(roll_deg), 0.0, 0.0))
+    return mav.MAVLink_set_attitude_target_message(0, 1, 1, 7, list(q), 0.0, 0.0, 0.0, thrust)
+
+
+@pytest.fixture
+def rig() -> Rig:
+    return Rig(load_case(3))
+
+
+def test_arming_checks_then_offboard_climb_holds_attitude(rig: Rig) -> None:
+    ap = rig.ap
+    rig.run(0.5)
+    ok, why = ap.cmd_arm(False)
+    assert (not ok and "calibration" in why) or "aligned" in why  # too early: sensors still settling
+    rig.run(2.5)
+    assert ap.arming_checks() == (True, "ok")
+    assert ap.cmd_arm(False)[0]
+    hover = ap.pos_ctl.hover_u
+    # No setpoint stream yet: OFFBOARD refused.
+    assert not ap.cmd_set_mode(cmdr.OFFBOARD)[0]
+    climb = att_sp(5.0, hover * 1.2)
+    rig.run(0.5, climb)
+    assert ap.cmd_set_mode(cmdr.OFFBOARD)[0]
+    rig.run(2.0, climb)
+    assert rig.pl.p[2] < -1.0  # climbed (NED: up is negative)
+    errs = []
+    hold = att_sp(5.0, hover)
+    for _ in range(40):
+        rig.run(0.05, hold)
+        roll, pitch, _ = frames.rot_to_euler(rig.pl.R)
+        errs.append(math.hypot(math.degrees(roll) - 5.0, math.degrees(pitch)))
+    # Truth within 2 deg of the command (issue 4); the estimator is good to a few tenths.
+    assert max(errs) < 2.0, max(errs)
+    a_rms, p_rms, n = ap.estimator_report()
+    assert n > 0 and a_rms < 1.0 and p_rms < 0.5
+
+
+@pytest.mark.parametrize("action", ["land", "hold"])
+def test_offboard_loss_failsafe(action: str) -> None:
+    sc = load_case(3).override({"autopilot.offboard_loss_action": action})
+    rig = Rig(sc)
+    ap = rig.ap
+    rig.run(3.0)
+    assert ap.cmd_arm(False)[0]
+    hover = ap.pos_ctl.hover_u
+    climb = att_sp(0.0, hover * 1.25)
+    rig.run(0.5, climb)
+    assert ap.cmd_set_mode(cmdr.OFFBOARD)[0]
+    rig.run(1.5, climb)
+    rig.run(1.0, att_sp(3.0, hover))
+    rig.max_tilt_deg = 0.0
+    # Stop the stream: the mode changes within the timeout plus one control period (4 ms)
+    # (the last setpoint was sent up to 5 ticks before the stream stopped).
+    t_last = ap.commander.last_setpoint_us
+    assert t_last is not None
+    rig.run_until(lambda: ap.commander.mode is not cmdr.OFFBOARD, 2.0)
+    dt_s = (ap.t_us - t_last) * 1e-6
+    assert dt_s <= sc.autopilot.offboard_loss_timeout_s + 0.004 + 1e-9
+    want = cmdr.LAND if action == "land" else cmdr.LOITER
+    assert ap.commander.mode is want and ap.commander.failsafe
+    if action == "hold":
+        z0 = rig.pl.p[2]
+        rig.run(6.0)
+        assert abs(rig.pl.p[2] - z0) < 1.5  # held its height (it was climbing when cut)
+        assert np.linalg.norm(rig.pl.v) < 0.3  # and came to rest
+    else:
+        rig.run_until(lambda: not ap.commander.armed, 30.0)
+        assert rig.pl.p[2] > -0.05  # on the ground
+    assert rig.max_tilt_deg < 30.0, rig.max_tilt_deg
