@@ -1,0 +1,606 @@
+"""The bridge loops coupling the plant to an autopilot (PROTOCOLS.md sections 1 and 3).
+
+- ``Px4Bridge``: TCP server (PX4 connects), MAVLink 2 from sysid 1 / compid 200. Every tick one
+  socket write carries HIL_SENSOR (id 0; accel | gyro always, mag / baro bits only when those
+  sensors produced a sample), HIL_GPS at the GPS rate, HIL_STATE_QUATERNION at the interval
+  asked for with MAV_CMD_SET_MESSAGE_INTERVAL, NAMED_VALUE_FLOAT ``ARM_JOINT`` (docs/
+  INTERFACES.md) and ODOMETRY when motion capture is on. Lockstep as PX4 expects: free-run
+  until the first HIL_ACTUATOR_CONTROLS, then exactly one sensor period of physics per answer;
+  no answer within ``run.lockstep_timeout_s`` stops the run with ``LockstepTimeoutError``.
+- ``ArduPilotBridge``: UDP server, one compact JSON reply per new servo packet, duplicates
+  skipped, a lower frame_count resets the world, each frame advances 1 / frame_rate of sim
+  time in whole physics steps (the physics rate stays fixed; the remainder carries over).
+
+Every incoming MAVLink message goes to its handler through one dispatch table; malformed bytes
+are counted by the frame parser and never raise. Wall clock only through ``sim.pacing``.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TextIO
+
+from firmware_interface import frames
+from firmware_interface.ardupilot_json import (
+    MalformedPacketError,
+    build_reply,
+    parse_servo_packet,
+    pwm_to_motor,
+    pwm_to_servo,
+)
+from firmware_interface.px4_sim import (
+    MAV_CMD_SET_MESSAGE_INTERVAL,
+    MODE_FLAG_SAFETY_ARMED,
+    MSG_ID,
+    Frame,
+    FrameParser,
+    MavlinkPacker,
+    SensorFields,
+    decode,
+    decode_hil_actuator_controls,
+)
+from firmware_interface.tap import Tap
+from sim.pacing import Pacer, wall_s
+from sim.plant import Plant
+
+__all__ = [
+    "ArduPilotBridge",
+    "AutopilotGoneError",
+    "BridgeError",
+    "LockstepTimeoutError",
+    "Px4Bridge",
+    "Px4Encoder",
+    "StatusPrinter",
+    "TruthRecorder",
+]
+
+PLANT_SYSID = 1
+PLANT_COMPID = 200  # as Gazebo-classic's mavlink plugin
+_MSG_HIL_STATE_QUATERNION = MSG_ID["HIL_STATE_QUATERNION"]
+_MAV_RESULT_ACCEPTED = 0
+_MAV_RESULT_UNSUPPORTED = 3
+_DEFAULT_STATE_INTERVAL_US = 5000  # what PX4 asks for (PROTOCOLS.md section 1)
+_FIELDS_IMU = int(SensorFields.ACCEL | SensorFields.GYRO)
+_FIELDS_MAG = int(SensorFields.MAG)
+_FIELDS_BARO = int(SensorFields.BARO)
+_ARM_JOINT = b"ARM_JOINT"
+
+
+class BridgeError(RuntimeError):
+    """The bridge cannot go on (the message says why)."""
+
+
+class LockstepTimeoutError(BridgeError):
+    """No autopilot answer within run.lockstep_timeout_s."""
+
+
+class AutopilotGoneError(BridgeError):
+    """The autopilot closed the connection."""
+
+
+# ---- records and status -----------------------------------------------------------------
+
+
+class TruthRecorder:
+    """Writes the ``plant/truth/*`` records of docs/INTERFACES.md at a sim-time rate."""
+
+    def __init__(self, tap: Tap, rate_hz: float) -> None:
+        self.tap = tap
+        self._period_us = 1e6 / rate_hz
+        self._next_us = 0.0
+
+    def reset(self) -> None:
+        self._next_us = 0.0
+
+    def __call__(self, plant: Plant) -> None:
+        t = plant.time_us
+        if t < self._next_us:
+            return
+        self._next_us += self._period_us
+        if self._next_us <= t:
+            self._next_us = t + self._period_us
+        tr = plant.truth
+        log = self.tap.log
+        log(t, "plant/truth/pos_w", list(tr.pos_w))
+        log(t, "plant/truth/vel_w", list(tr.vel_w))
+        log(t, "plant/truth/acc_w", list(tr.acc_w))
+        log(t, "plant/truth/quat_w_b", list(tr.quat_w_b))
+        log(t, "plant/truth/omega_b", list(tr.omega_b))
+        log(t, "plant/truth/roll_rad", tr.roll_rad)
+        log(t, "plant/truth/joint_rad", tr.joint_rad)
+        log(t, "plant/truth/rotor_omega", list(tr.rotor_omega))
+        log(t, "plant/truth/thrust_n", tr.thrust_n)
+        log(t, "plant/truth/force_w", list(tr.force_w))
+        log(t, "plant/truth/force_e", list(tr.force_e))
+        log(t, "plant/truth/contact", tr.contact)
+        log(t, "plant/truth/contact_point_w", list(tr.contact_point_w))
+
+
+class StatusPrinter:
+    """One status line per sim second: sim time, real-time factor, pose, contact force."""
+
+    def __init__(self, pacer: Pacer, out: TextIO | None = None) -> None:
+        self._pacer = pacer
+        self._out = out if out is not None else sys.stdout
+        self._next_us = 1_000_000
+
+    def reset(self) -> None:
+        self._next_us = 1_000_000
+
+    def __call__(self, plant: Plant) -> None:
+        t = plant.time_us
+        if t < self._next_us:
+            return
+        self._next_us = (t // 1_000_000 + 1) * 1_000_000
+        tr = plant.truth
+        p = tr.pos_w
+        print(
+            f"udt-sim: t={t * 1e-6:8.3f} s rtf={self._pacer.rtf(t):7.2f} "
+            f"pos_w=({p[0]:+.3f},{p[1]:+.3f},{p[2]:+.3f}) m "
+            f"roll={math.degrees(tr.roll_rad):+7.2f} deg alpha={math.degrees(tr.joint_rad):+7.2f} deg "
+            f"thrust={tr.thrust_n:6.3f} N f_E={tr.force_e[2]:7.3f} N contact={tr.contact}",
+            file=self._out,
+            flush=True,
+        )
+
+
+Hook = Callable[[Plant], None]
+
+
+# ---- PX4 ----------------------------------------------------------------------------------
+
+
+class Px4Encoder:
+    """The MAVLink bytes of one sensor tick, from the plant's truth and sensors."""
+
+    def __init__(self, plant: Plant, packer: MavlinkPacker) -> None:
+        self.plant = plant
+        self.packer = packer
+        w = plant.scenario.world
+        self._home = (w.home_lat_deg, w.home_lon_deg, w.home_alt_m)
+        self.state_interval_us: float | None = None  # HIL_STATE_QUATERNION off until asked for
+        self._next_state_us = 0.0
+
+    def set_state_interval(self, interval_us: float) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL semantics: -1 off, 0 default, > 0 that interval."""
+        if interval_us < 0:
+            self.state_interval_us = None
+        else:
+            self.state_interval_us = interval_us if interval_us > 0 else _DEFAULT_STATE_INTERVAL_US
+            self._next_state_us = 0.0
+
+    def tick(self) -> bytes:
+        plant, pk = self.plant, self.packer
+        s = plant.sensors
+        t = plant.time_us
+        fields = _FIELDS_IMU
+        if s.mag_updated:
+            fields |= _FIELDS_MAG
+        if s.baro_updated:
+            fields |= _FIELDS_BARO
+        b = s.baro
+        parts = [
+            pk.hil_sensor(
+                t,
+                s.accel_frd,
+                s.gyro_frd,
+                s.mag_frd,
+                b.abs_pressure_hpa,
+                0.0,
+                b.pressure_alt_m,
+                b.temperature_c,
+                fields,
+                0,
+            )
+        ]
+        if s.gps_updated and s.gps is not None:
+            g = s.gps
+            parts.append(
+                pk.hil_gps(
+                    t,
+                    g.lat_e7,
+                    g.lon_e7,
+                    g.alt_mm,
+                    g.vel_ned_cm_s,
+                    g.eph_cm,
+                    g.epv_cm,
+                    g.vel_cm_s,
+                    g.cog_cdeg,
+                    3,
+                    g.satellites,
+                )
+            )
+        iv = self.state_interval_us
+        if iv is not None and t >= self._next_state_us:
+            self._next_state_us += iv
+            if self._next_state_us <= t:
+                self._next_state_us = t + iv
+            parts.append(self._state_quaternion(t))
+        if s.joint_updated:
+            parts.append(pk.named_value_float(t // 1000, _ARM_JOINT, plant.truth.joint_rad))
+        if s.mocap_updated and s.mocap is not None:
+            m = s.mocap
+            nan_cov = [math.nan] + [0.0] * 20
+            parts.append(
+                pk.pack(
+                    "ODOMETRY",
+                    time_usec=t,
+                    frame_id=1,  # MAV_FRAME_LOCAL_NED
+                    child_frame_id=12,  # MAV_FRAME_BODY_FRD: velocity in body axes
+                    x=m.pos_ned[0],
+                    y=m.pos_ned[1],
+                    z=m.pos_ned[2],
+                    q=m.q_ned_frd,
+                    vx=m.vel_frd[0],
+                    vy=m.vel_frd[1],
+                    vz=m.vel_frd[2],
+                    rollspeed=m.omega_frd[0],
+                    pitchspeed=m.omega_frd[1],
+                    yawspeed=m.omega_frd[2],
+                    pose_covariance=nan_cov,
+                    velocity_covariance=nan_cov,
+                    estimator_type=6,  # MAV_ESTIMATOR_TYPE_MOCAP
+                    quality=100,
+                )
+            )
+        return b"".join(parts) if len(parts) > 1 else parts[0]
+
+    def _state_quaternion(self, t: int) -> bytes:
+        tr = self.plant.truth
+        p, v = tr.pos_w, tr.vel_w
+        lat, lon, alt = frames.ned_to_geodetic((p[0], -p[1], -p[2]), *self._home)
+        q = tr.quat_w_b
+        om = tr.omega_b
+        sf = tr.specific_force_b
+        mg = 1000.0 / self.plant.scenario.world.gravity_m_s2
+        return self.packer.hil_state_quaternion(
+            t,
+            (q[0], q[1], -q[2], -q[3]),
+            (om[0], -om[1], -om[2]),
+            round(lat * 1e7),
+            round(lon * 1e7),
+            round(alt * 1000.0),
+            (_i16(v[0] * 100.0), _i16(-v[1] * 100.0), _i16(-v[2] * 100.0)),
+            (_i16(sf[0] * mg), _i16(-sf[1] * mg), _i16(-sf[2] * mg)),
+        )
+
+
+def _i16(x: float) -> int:
+    return max(-32768, min(32767, round(x)))
+
+
+@dataclass
+class Px4Counters:
+    ticks: int = 0
+    answers: int = 0
+    stale_answers: int = 0
+    heartbeats: int = 0
+    commands: int = 0
+    ignored: int = 0
+
+
+class Px4Bridge:
+    """PX4 simulator-protocol server for one autopilot connection."""
+
+    def __init__(
+        self,
+        plant: Plant,
+        pacer: Pacer,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 4560,
+        timeout_s: float = 2.0,
+        hooks: tuple[Hook, ...] = (),
+    ) -> None:
+        self.plant = plant
+        self.pacer = pacer
+        self.host = host
+        self.port = port
+        self.timeout_s = timeout_s
+        self.hooks = hooks
+        self.packer = MavlinkPacker(PLANT_SYSID, PLANT_COMPID)
+        self.encoder = Px4Encoder(plant, self.packer)
+        self.parser = FrameParser()
+        self.counters = Px4Counters()
+        self._server: socket.socket | None = None
+        self._conn: socket.socket | None = None
+        self._lockstep = False
+        self._answered = False
+        self._first_sent_us = -1
+        self._last_sent_us = -1
+        self._motors = [0.0, 0.0, 0.0, 0.0]
+        self._servo = 0.0
+        self._channel = plant.scenario.arm.channel
+        self._handlers: dict[int, Callable[[Frame], None]] = {
+            MSG_ID["HIL_ACTUATOR_CONTROLS"]: self._on_actuator_controls,
+            MSG_ID["COMMAND_LONG"]: self._on_command_long,
+            MSG_ID["HEARTBEAT"]: self._on_heartbeat,
+        }
+
+    @property
+    def lockstep(self) -> bool:
+        """True once the first HIL_ACTUATOR_CONTROLS arrived."""
+        return self._lockstep
+
+    def listen(self) -> int:
+        srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        srv.bind((self.host, self.port))
+        srv.listen(1)
+        self._server = srv
+        self.port = srv.getsockname()[1]
+        return self.port
+
+    def accept(self, timeout_s: float | None = None) -> None:
+        assert self._server is not None, "listen() first"
+        self._server.settimeout(timeout_s)
+        try:
+            conn, _addr = self._server.accept()
+        except TimeoutError:
+            raise BridgeError(f"no autopilot connected within {timeout_s} s") from None
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._conn = conn
+
+    def close(self) -> None:
+        for s in (self._conn, self._server):
+            if s is not None:
+                s.close()
+        self._conn = self._server = None
+
+    # ---- the loop ----
+    def run(self, duration_s: float) -> None:
+        """Run until sim time reaches duration_s (from t = 0); raises BridgeError subclasses."""
+        plant = self.plant
+        end_us = round(duration_s * 1e6)
+        period_us = plant.substeps * plant.dt_us
+        self.pacer.anchor(plant.time_us)
+        free_speed = self.pacer.speed if self.pacer.speed is not None else 1.0
+        # free-run: sensors at (speed x) real time until the first actuator message
+        while not self._lockstep:
+            if plant.time_us >= end_us:
+                return
+            self._step_and_send()
+            self._poll_until(self.pacer.deadline(plant.time_us, speed=free_speed))
+        self.pacer.anchor(plant.time_us)
+        while plant.time_us < end_us:
+            if not self._answered:
+                self._wait_answer()
+            self._answered = False
+            self.pacer.wait_until(plant.time_us + period_us)
+            self._step_and_send()
+
+    def _step_and_send(self) -> None:
+        plant = self.plant
+        plant.step(self._motors, self._servo)
+        data = self.encoder.tick()
+        t = plant.time_us
+        if self._first_sent_us < 0:
+            self._first_sent_us = t
+        self._last_sent_us = t
+        self._send(data)
+        self.counters.ticks += 1
+        for h in self.hooks:
+            h(plant)
+
+    def _send(self, data: bytes) -> None:
+        assert self._conn is not None
+        try:
+            self._conn.sendall(data)
+        except OSError as exc:
+            raise AutopilotGoneError(
+                f"the autopilot connection failed at sim time {self.plant.time_us} us: {exc}"
+            ) from None
+
+    def _receive(self, timeout_s: float) -> bool:
+        """Read and dispatch what arrives within timeout_s; False if nothing came."""
+        conn = self._conn
+        assert conn is not None
+        conn.settimeout(timeout_s if timeout_s > 0.0 else 0.0)
+        try:
+            data = conn.recv(1 << 16)
+        except (TimeoutError, BlockingIOError):
+            return False
+        except OSError as exc:
+            raise AutopilotGoneError(
+                f"the autopilot connection failed at sim time {self.plant.time_us} us: {exc}"
+            ) from None
+        if not data:
+            raise AutopilotGoneError(
+                f"the autopilot closed the simulator connection at sim time {self.plant.time_us} us"
+            )
+        handlers = self._handlers
+        for fr in self.parser.feed(data):
+            h = handlers.get(fr.msgid)
+            if h is None:
+                self.counters.ignored += 1
+            else:
+                h(fr)
+        return True
+
+    def _poll_until(self, deadline: float) -> None:
+        while not self._lockstep:
+            remaining = deadline - wall_s()
+            if remaining <= 0.0:
+                self._receive(0.0)  # still drain what is there
+                return
+            self._receive(remaining)
+
+    def _wait_answer(self) -> None:
+        deadline = wall_s() + self.timeout_s
+        while not self._answered:
+            remaining = deadline - wall_s()
+            if remaining <= 0.0:
+                raise LockstepTimeoutError(
+                    f"lockstep timeout: no HIL_ACTUATOR_CONTROLS within run.lockstep_timeout_s = "
+                    f"{self.timeout_s:g} s after HIL_SENSOR time_usec {self._last_sent_us}"
+                )
+            self._receive(remaining)
+
+    # ---- handlers ----
+    def _on_actuator_controls(self, fr: Frame) -> None:
+        a = decode_hil_actuator_controls(fr.payload)
+        # An answer to a HIL_SENSOR older than the last one we sent (free-run backlog, or a
+        # second answer to the same tick) must not step the world again.
+        if self._first_sent_us <= a.time_usec < self._last_sent_us:
+            self.counters.stale_answers += 1
+            return
+        self.counters.answers += 1
+        c = a.controls
+        m = self._motors
+        if a.mode & MODE_FLAG_SAFETY_ARMED:
+            m[0], m[1], m[2], m[3] = c[0], c[1], c[2], c[3]
+        else:
+            m[0] = m[1] = m[2] = m[3] = 0.0
+        self._servo = c[self._channel]
+        self._answered = True
+        self._lockstep = True
+
+    def _on_command_long(self, fr: Frame) -> None:
+        f = decode(fr).fields
+        self.counters.commands += 1
+        cmd = int(f["command"])
+        result = _MAV_RESULT_UNSUPPORTED
+        if cmd == MAV_CMD_SET_MESSAGE_INTERVAL and int(f["param1"]) == _MSG_HIL_STATE_QUATERNION:
+            self.encoder.set_state_interval(float(f["param2"]))
+            result = _MAV_RESULT_ACCEPTED
+        self._send(self.packer.command_ack(cmd, result, fr.sysid, fr.compid))
+
+    def _on_heartbeat(self, fr: Frame) -> None:
+        self.counters.heartbeats += 1  # PX4's heartbeat carries nothing the plant needs
+
+
+# ---- ArduPilot --------------------------------------------------------------------------
+
+
+@dataclass
+class ArduPilotCounters:
+    packets: int = 0
+    replies: int = 0
+    duplicates: int = 0
+    malformed: int = 0
+    resets: int = 0
+    missed_frames: int = 0
+
+
+class ArduPilotBridge:
+    """ArduPilot SITL JSON physics server (UDP)."""
+
+    def __init__(
+        self,
+        plant: Plant,
+        pacer: Pacer,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 9002,
+        timeout_s: float = 2.0,
+        hooks: tuple[Hook, ...] = (),
+        on_reset: Callable[[], None] | None = None,
+    ) -> None:
+        self.plant = plant
+        self.pacer = pacer
+        self.host = host
+        self.port = port
+        self.timeout_s = timeout_s
+        self.hooks = hooks
+        self.on_reset = on_reset
+        self.counters = ArduPilotCounters()
+        self._sock: socket.socket | None = None
+        self._last_count: int | None = None
+        self._carry = 0.0
+        self._servo_index = plant.scenario.arm.ardupilot_servo - 1
+
+    def listen(self) -> int:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind((self.host, self.port))
+        self._sock = s
+        self.port = s.getsockname()[1]
+        return self.port
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def steps_for(self, frame_rate: int) -> int:
+        """Whole physics steps for one frame of 1 / frame_rate s; the remainder carries over."""
+        self._carry += self.plant.scenario.physics.rate_hz / frame_rate
+        n = int(self._carry + 1e-9)
+        if n < 1:
+            n = 1  # a frame must advance time (ArduPilot needs a positive timestep)
+        self._carry = max(0.0, self._carry - n)
+        return n
+
+    def run(self, duration_s: float) -> None:
+        plant = self.plant
+        sock = self._sock
+        assert sock is not None, "listen() first"
+        end_us = round(duration_s * 1e6)
+        c = self.counters
+        self.pacer.anchor(plant.time_us)
+        while plant.time_us < end_us:
+            # ArduPilot sends nothing until a MAVLink client connects: wait for the first packet
+            sock.settimeout(None if self._last_count is None else self.timeout_s)
+            try:
+                data, addr = sock.recvfrom(4096)
+            except TimeoutError:
+                raise LockstepTimeoutError(
+                    f"lockstep timeout: no servo packet within run.lockstep_timeout_s = "
+                    f"{self.timeout_s:g} s after frame {self._last_count}"
+                ) from None
+            try:
+                pkt = parse_servo_packet(data)
+            except MalformedPacketError:
+                c.malformed += 1
+                continue
+            c.packets += 1
+            last = self._last_count
+            if last is not None:
+                if pkt.frame_count == last:
+                    c.duplicates += 1  # ArduPilot re-sends while it waits: no second reply
+                    continue
+                if pkt.frame_count < last:
+                    c.resets += 1
+                    plant.reset()
+                    self._carry = 0.0
+                    self.pacer.anchor(0)
+                    if self.on_reset is not None:
+                        self.on_reset()
+                elif pkt.frame_count > last + 1:
+                    c.missed_frames += pkt.frame_count - last - 1
+            self._last_count = pkt.frame_count
+            pwm = pkt.pwm
+            plant.set_motors(
+                (
+                    pwm_to_motor(pwm[0]),
+                    pwm_to_motor(pwm[1]),
+                    pwm_to_motor(pwm[2]),
+                    pwm_to_motor(pwm[3]),
+                )
+            )
+            si = self._servo_index
+            plant.set_servo(pwm_to_servo(pwm[si]) if si < len(pwm) else 0.0)
+            n = self.steps_for(pkt.frame_rate)
+            self.pacer.wait_until(plant.time_us + n * plant.dt_us)
+            plant.advance(n)
+            sock.sendto(self._reply(), addr)
+            c.replies += 1
+            for h in self.hooks:
+                h(plant)
+
+    def _reply(self) -> bytes:
+        plant = self.plant
+        tr = plant.truth
+        s = plant.sensors
+        p, v, q = tr.pos_w, tr.vel_w, tr.quat_w_b
+        return build_reply(
+            plant.time_us * 1e-6,
+            s.gyro_frd,
+            s.accel_frd,
+            (p[0], -p[1], -p[2]),
+            (v[0], -v[1], -v[2]),
+            (q[0], q[1], -q[2], -q[3]),
+        )

@@ -1,0 +1,151 @@
+"""``udt-sim``: the plant as a simulator server for PX4 / the simulated autopilot or ArduPilot.
+
+    udt-sim --autopilot px4|ardupilot [--port P] [--case N | --scenario FILE]
+            [--lockstep | --speed X] [--duration S] [--gui] [--seed K] [--record-to FILE]
+
+Prints exactly one ``udt-sim: listening on tcp:HOST:PORT (px4)`` (or ``udp:...(ardupilot)``)
+line once it listens, then one status line per sim second. Pacing: real time times ``--speed``
+(default ``run.speed``, 1) unless ``--lockstep`` (unpaced: step as soon as the autopilot
+answers). Exit codes: 0 at ``--duration``, 2 bad arguments or scenario values, 3 lockstep
+timeout, 4 autopilot gone, 1 anything else (PROTOCOLS.md sections 1 and 3).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+from firmware_interface.scenario import Scenario, ScenarioError, resolve
+from firmware_interface.tap import Tap
+
+__all__ = ["main"]
+
+EXIT_OK = 0
+EXIT_ERROR = 1
+EXIT_USAGE = 2
+EXIT_TIMEOUT = 3
+EXIT_GONE = 4
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="udt-sim", description=__doc__.split("\n\n")[0])
+    p.add_argument("--autopilot", choices=("px4", "ardupilot"), required=True)
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default loopback)")
+    p.add_argument("--port", type=int, default=None, help="listen port (0 = a free port)")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--case", type=int, default=None, help="paper case 1..6 (default 3)")
+    src.add_argument("--scenario", default=None, help="scenario TOML file")
+    pace = p.add_mutually_exclusive_group()
+    pace.add_argument("--lockstep", action="store_true", help="unpaced: step on every answer")
+    pace.add_argument("--speed", type=float, default=None, help="real-time speed factor")
+    p.add_argument("--duration", type=float, default=None, help="sim seconds (run.duration_s)")
+    p.add_argument("--gui", action="store_true", help="PyBullet GUI")
+    p.add_argument("--seed", type=int, default=None, help="random seed (run.seed)")
+    p.add_argument("--record-to", default=None, help="write plant/truth records (JSON lines)")
+    return p
+
+
+def _scenario(args: argparse.Namespace) -> Scenario:
+    s = resolve(args.case, args.scenario)
+    over: dict[str, object] = {}
+    if args.seed is not None:
+        over["run.seed"] = args.seed
+    if args.duration is not None:
+        over["run.duration_s"] = args.duration
+    if args.speed is not None:
+        over["run.speed"] = args.speed
+    return s.override(over) if over else s
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        scenario = _scenario(args)
+    except ScenarioError as exc:
+        print(f"udt-sim: {exc}", file=sys.stderr, flush=True)
+        return EXIT_USAGE
+    # imported here so --help and scenario errors do not pay for PyBullet
+    from sim.bridge import (
+        ArduPilotBridge,
+        AutopilotGoneError,
+        BridgeError,
+        LockstepTimeoutError,
+        Px4Bridge,
+        StatusPrinter,
+        TruthRecorder,
+    )
+    from sim.pacing import Pacer
+    from sim.plant import Plant
+
+    run = scenario.run
+    pacer = Pacer(None if args.lockstep else run.speed)
+    try:
+        plant = Plant(
+            scenario, np.random.default_rng(run.seed), gui=args.gui or scenario.physics.gui
+        )
+    except ScenarioError as exc:
+        print(f"udt-sim: {exc}", file=sys.stderr, flush=True)
+        return EXIT_USAGE
+    tap = Tap(args.record_to, source="plant")
+    hooks: list = [StatusPrinter(pacer)]
+    if tap.enabled:
+        hooks.append(TruthRecorder(tap, run.record_rate_hz))
+    bridge: Px4Bridge | ArduPilotBridge
+    try:
+        if args.autopilot == "px4":
+            port = run.sim_port if args.port is None else args.port
+            bridge = Px4Bridge(
+                plant,
+                pacer,
+                host=args.host,
+                port=port,
+                timeout_s=run.lockstep_timeout_s,
+                hooks=tuple(hooks),
+            )
+            port = bridge.listen()
+            print(f"udt-sim: listening on tcp:{args.host}:{port} (px4)", flush=True)
+            bridge.accept()
+        else:
+            port = run.json_port if args.port is None else args.port
+
+            def on_reset() -> None:
+                for h in hooks:
+                    reset = getattr(h, "reset", None)
+                    if reset is not None:
+                        reset()
+
+            bridge = ArduPilotBridge(
+                plant,
+                pacer,
+                host=args.host,
+                port=port,
+                timeout_s=run.lockstep_timeout_s,
+                hooks=tuple(hooks),
+                on_reset=on_reset,
+            )
+            port = bridge.listen()
+            print(f"udt-sim: listening on udp:{args.host}:{port} (ardupilot)", flush=True)
+        bridge.run(run.duration_s)
+        print(f"udt-sim: done at sim time {plant.time_us * 1e-6:.3f} s", flush=True)
+        return EXIT_OK
+    except LockstepTimeoutError as exc:
+        print(f"udt-sim: stopped: {exc}", file=sys.stderr, flush=True)
+        return EXIT_TIMEOUT
+    except AutopilotGoneError as exc:
+        print(f"udt-sim: stopped: {exc}", file=sys.stderr, flush=True)
+        return EXIT_GONE
+    except (BridgeError, OSError) as exc:
+        print(f"udt-sim: stopped: {exc}", file=sys.stderr, flush=True)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        print("udt-sim: interrupted", file=sys.stderr, flush=True)
+        return EXIT_ERROR
+    finally:
+        tap.close()
+        plant.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
