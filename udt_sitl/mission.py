@@ -313,6 +313,11 @@ class Mission:
     # -- bookkeeping ---------------------------------------------------------------------------
 
     @property
+    def joint_cmd_rad(self) -> float:
+        """The joint angle last commanded (0 until SET_JOINT)."""
+        return self._joint_cmd
+
+    @property
     def done(self) -> bool:
         return self.phase in FINAL
 
@@ -514,8 +519,10 @@ class Mission:
     ) -> None:
         t = tel.t_us
         ph = self.phase
-        err = float(np.linalg.norm(ref - tel.pos_w))
-        still = float(np.linalg.norm(tel.vel_w)) < VEL_TOL_M_S
+        e = ref - tel.pos_w
+        v = tel.vel_w
+        err = math.sqrt(float(e @ e))
+        still = math.sqrt(float(v @ v)) < VEL_TOL_M_S
         settled = arrived and err < POS_TOL_M and still
         if ph is Phase.TAKEOFF:
             if settled:

@@ -84,6 +84,13 @@ class ObserverDivergedError(RuntimeError):
 # Geometry shared by both observers
 
 
+def cross3(a: Vec, b: Vec) -> Vec:
+    """a x b for 3-vectors (numpy's general ``cross`` costs ~20x more per call)."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def rot_x(a: float) -> Mat:
     c, s = math.cos(a), math.sin(a)
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
@@ -115,7 +122,7 @@ def arm_gravity_wrench(
     f_w = np.array([0.0, 0.0, -m_e_kg * g])
     ca, sa = math.cos(alpha_rad), math.sin(alpha_rad)
     r_b = np.array([0.0, -sa * cog_m, joint_offset_m + ca * cog_m])
-    return f_w, np.cross(r_b, R_W_B.T @ f_w)
+    return f_w, cross3(r_b, R_W_B.T @ f_w)
 
 
 def force_in_e(force_w: Vec, R_W_B: Mat, alpha_rad: float) -> Vec:
@@ -209,7 +216,7 @@ def translational_input(thrust_n: float, R_W_B: Mat, m_kg: float, g: float) -> V
 
 
 def rotational_input(tau_rotors_b: Vec, omega_b: Vec, J_diag: Vec) -> Vec:
-    return tau_rotors_b - np.cross(omega_b, J_diag * omega_b)
+    return tau_rotors_b - cross3(omega_b, J_diag * omega_b)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -252,7 +259,7 @@ def hybrid_step(
     a = 1.0 - math.exp(-k_force * dt_s)
     force_w = s.force_w + a * (f_raw - s.force_w)
     L = J_diag * omega_b
-    e_l = s.e_l_b + dt_s * (np.cross(L, omega_b) + tau_rotors_b + s.torque_b)
+    e_l = s.e_l_b + dt_s * (cross3(L, omega_b) + tau_rotors_b + s.torque_b)
     return HybridState(force_w, e_l, k_torque * (L - e_l))
 
 
@@ -310,12 +317,15 @@ class _Inputs:
         motor_cmds: Vec | None,
         thrust_n: float | None,
         dt_s: float,
+        rotor_wrench: tuple[float, Vec] | None = None,
     ) -> tuple[Vec, Vec, Vec, Mat, float, Vec]:
         accel_b = np.asarray(accel_frd, dtype=float) * _FLIP
         omega_b = np.asarray(gyro_frd, dtype=float) * _FLIP
         vel_w = np.asarray(vel_ned, dtype=float) * _FLIP
         R = quat_ned_frd_to_R_W_B(np.asarray(q_ned_frd, dtype=float))
-        if motor_cmds is not None:
+        if rotor_wrench is not None:
+            T, tau = rotor_wrench  # computed once by the caller for both observers
+        elif motor_cmds is not None:
             T, tau = self.rotors.step(np.asarray(motor_cmds, dtype=float), dt_s)
         elif thrust_n is not None:
             # No motor feedback: the commanded collective thrust, torques unknown (taken as 0,
@@ -345,21 +355,37 @@ class _Inputs:
     def finish(
         self, t_us: int, force_w: Vec, torque_b: Vec, R: Mat, alpha: float
     ) -> WrenchEstimate:
+        """D, the calibration and the E frame: ``arm_gravity_wrench``, ``contact_wrench`` and
+        ``force_in_e`` written out in floats (this runs twice per control step)."""
         a = self.arm
-        d_f, d_t = arm_gravity_wrench(R, alpha, a.mass_kg, a.cog_m, a.joint_offset_m, self.g)
+        w = a.mass_kg * self.g
+        ca, sa = math.cos(alpha), math.sin(alpha)
+        # D force -m_E g e3 (W); in B it is -m_E g R^T e3 = -m_E g (R[2, 0], R[2, 1], R[2, 2]).
+        gx, gy, gz = -w * float(R[2, 0]), -w * float(R[2, 1]), -w * float(R[2, 2])
+        ry, rz = -sa * a.cog_m, a.joint_offset_m + ca * a.cog_m
+        d_t = np.array([ry * gz - rz * gy, rz * gx, -ry * gx])  # r_B x f_B with r_B = (0, ry, rz)
+        f = force_w.copy()
+        f[2] += w
+        t = torque_b - d_t
         if self._cal_end_us is not None:
-            self._cal_f += R.T @ (force_w - d_f)
-            self._cal_t += torque_b - d_t
+            self._cal_f += R.T @ f
+            self._cal_t += t
             self._cal_n += 1
             if t_us >= self._cal_end_us:
                 self.bias_f_b = self._cal_f / self._cal_n
                 self.bias_t_b = self._cal_t / self._cal_n
                 self._cal_end_us = None
                 self.calibrated = True
-        f, t = contact_wrench(force_w, torque_b, R, d_f, d_t, self.bias_f_b, self.bias_t_b)
-        if not (np.all(np.isfinite(f)) and float(f @ f) < DIVERGED_FORCE_N**2):
+        if self.calibrated:
+            f -= R @ self.bias_f_b
+            t = t - self.bias_t_b
+        ff = float(f @ f)
+        if not (ff < DIVERGED_FORCE_N**2):  # also catches NaN
             raise ObserverDivergedError(f"wrench estimate diverged at t = {t_us} us: force_w = {f}")
-        return WrenchEstimate(t_us, f, t, force_in_e(f, R, alpha), force_w)
+        fb = R.T @ f
+        # -(R_x(alpha)^T f_B): the force the tool exerts, in E.
+        fe = np.array([-fb[0], -(ca * fb[1] + sa * fb[2]), -(-sa * fb[1] + ca * fb[2])])
+        return WrenchEstimate(t_us, f, t, fe, force_w)
 
 
 class KalmanWrenchObserver:
@@ -411,11 +437,14 @@ class KalmanWrenchObserver:
         motor_cmds: Vec | None = None,
         thrust_n: float | None = None,
         joint_rad: float = 0.0,
+        rotor_wrench: tuple[float, Vec] | None = None,
     ) -> WrenchEstimate:
+        """One sample. Known input: ``rotor_wrench`` (T N, tau_B N m) when given, else the
+        motor commands through the rotor model, else the commanded collective thrust."""
         io = self.io
         dt = io.dt(t_us)
         a_b, w_b, v_w, R, T, tau = io.convert(
-            accel_frd, gyro_frd, vel_ned, q_ned_frd, motor_cmds, thrust_n, dt
+            accel_frd, gyro_frd, vel_ned, q_ned_frd, motor_cmds, thrust_n, dt, rotor_wrench
         )
         f_raw = accel_force_w(a_b, T, R, io.m)
         if not self.started:
@@ -472,11 +501,14 @@ class HybridWrenchObserver:
         motor_cmds: Vec | None = None,
         thrust_n: float | None = None,
         joint_rad: float = 0.0,
+        rotor_wrench: tuple[float, Vec] | None = None,
     ) -> WrenchEstimate:
+        """One sample. Known input: ``rotor_wrench`` (T N, tau_B N m) when given, else the
+        motor commands through the rotor model, else the commanded collective thrust."""
         io = self.io
         dt = io.dt(t_us)
         a_b, w_b, _v, R, T, tau = io.convert(
-            accel_frd, gyro_frd, vel_ned, q_ned_frd, motor_cmds, thrust_n, dt
+            accel_frd, gyro_frd, vel_ned, q_ned_frd, motor_cmds, thrust_n, dt, rotor_wrench
         )
         if self.state is None:
             self.state = hybrid_init(a_b, w_b, R, T, io.m, io.J)

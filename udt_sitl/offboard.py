@@ -57,6 +57,7 @@ from udt_sitl.observer import (
     WrenchEstimate,
     quat_ned_frd_to_R_W_B,
 )
+from udt_sitl.thrust import RotorModel
 
 __all__ = ["OffboardNode", "build_parser", "main"]
 
@@ -97,6 +98,8 @@ class OffboardNode:
         self.use_hybrid = scenario.companion.observer.kind == "hybrid"
         self.mission = Mission(scenario, plan, autopilot, on_transition=self._on_transition)
         self.hb = HeartbeatMonitor(HEARTBEAT_TIMEOUT_US)
+        self.rotors = RotorModel(scenario.vehicle)
+        self._t_prev_us: int | None = None
         self.control_hz = scenario.companion.control_rate_hz
         # Latest telemetry (wire frames as received).
         self.q_ned_frd: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
@@ -203,15 +206,22 @@ class OffboardNode:
 
     def step(self, t_us: int, accel_frd: np.ndarray, gyro_frd: np.ndarray) -> None:
         q = np.asarray(self.q_ned_frd, dtype=float)
-        motors = np.asarray(self.motors, dtype=float) if self.motors is not None else None
-        thrust = None if motors is not None else (self.thrust_sp_n if self.armed else 0.0)
-        alpha = self.joint_rad if self.joint_rad is not None else self.mission._joint_cmd
+        dt = (t_us - self._t_prev_us) * 1e-6 if self._t_prev_us is not None else 0.0
+        self._t_prev_us = t_us
+        wrench: tuple[float, np.ndarray] | None = None
+        thrust: float | None = None
+        if self.motors is not None:
+            # Reported motor outputs -> rotor lag -> thrust and torques, once for both observers.
+            wrench = self.rotors.step(np.asarray(self.motors, dtype=float), dt)
+        else:
+            thrust = self.thrust_sp_n if self.armed else 0.0
+        alpha = self.joint_rad if self.joint_rad is not None else self.mission.joint_cmd_rad
         try:
             self.est = self.kalman.update(
-                t_us, accel_frd, gyro_frd, self.vel_ned, q, motors, thrust, alpha
+                t_us, accel_frd, gyro_frd, self.vel_ned, q, None, thrust, alpha, wrench
             )
             self.est_h = self.hybrid.update(
-                t_us, accel_frd, gyro_frd, self.vel_ned, q, motors, thrust, alpha
+                t_us, accel_frd, gyro_frd, self.vel_ned, q, None, thrust, alpha, wrench
             )
         except ObserverDivergedError as exc:
             if self.estimate_ok:

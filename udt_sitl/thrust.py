@@ -92,6 +92,8 @@ class RotorModel:
             [self.pos_b[:, 1], -self.pos_b[:, 0], self.km_over_kf * self.spin]
         )
         self.omega = np.zeros(4)
+        self._lag_dt: float | None = None
+        self._a_up = self._a_dn = 1.0
 
     def omega_cmd(self, cmds: Vec) -> Vec:
         return self.omega_min + np.clip(cmds, 0.0, 1.0) * (self.omega_max - self.omega_min)
@@ -102,10 +104,34 @@ class RotorModel:
 
     def step(self, cmds: Vec, dt_s: float) -> tuple[float, Vec]:
         """Advance the rotor lag by dt with commands held; (collective thrust N, torque_b N m)."""
-        self.omega = rotor_lag_step(
-            self.omega, self.omega_cmd(cmds), dt_s, self.tau_up, self.tau_down
+        if dt_s != self._lag_dt:
+            # The lag factors of rotor_lag_step, cached: the control period rarely changes.
+            self._lag_dt = dt_s
+            self._a_up = 1.0 - math.exp(-dt_s / self.tau_up) if self.tau_up > 0.0 else 1.0
+            self._a_dn = 1.0 - math.exp(-dt_s / self.tau_down) if self.tau_down > 0.0 else 1.0
+        # Four rotors: plain floats beat small-array numpy calls here (hot path, 50..250 Hz).
+        lo, span = self.omega_min, self.omega_max - self.omega_min
+        kf = self.k_f
+        thrusts = [0.0, 0.0, 0.0, 0.0]
+        om = self.omega
+        for i in range(4):
+            c = float(cmds[i])
+            c = 0.0 if c < 0.0 else 1.0 if c > 1.0 else c
+            wc = lo + c * span
+            w = float(om[i])
+            w += (self._a_up if wc > w else self._a_dn) * (wc - w)
+            om[i] = w
+            thrusts[i] = kf * w * w
+        m = self.torque_map
+        t0, t1, t2, t3 = thrusts
+        tau = np.array(
+            [
+                m[0, 0] * t0 + m[0, 1] * t1 + m[0, 2] * t2 + m[0, 3] * t3,
+                m[1, 0] * t0 + m[1, 1] * t1 + m[1, 2] * t2 + m[1, 3] * t3,
+                m[2, 0] * t0 + m[2, 1] * t1 + m[2, 2] * t2 + m[2, 3] * t3,
+            ]
         )
-        return self.wrench()
+        return t0 + t1 + t2 + t3, tau
 
     def wrench(self) -> tuple[float, Vec]:
         t_i = self.k_f * self.omega * self.omega
