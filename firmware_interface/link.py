@@ -840,8 +840,9 @@ class Link:
 
     # -- receiving ------------------------------------------------------------------------
 
-    def poll(self, timeout: float | None = 0.0) -> list[MAVLinkMessage]:
-        """Every complete, valid message received so far.
+    def poll(self, timeout: float | None = 0.0) -> list[Any]:
+        """Every complete, valid message received so far (pymavlink message objects; typed
+        Any because their fields are dynamic attributes).
 
         timeout: 0 returns at once; > 0 waits up to that many seconds (wall clock) until at
         least one valid message has arrived; None waits without limit. Invalid input is counted
@@ -868,14 +869,12 @@ class Link:
                 if msgs:
                     return msgs
 
-    def feed(self, data: bytes, datagram: bool = True) -> list[MAVLinkMessage]:
+    def feed(self, data: bytes, datagram: bool = True) -> list[Any]:
         """Decode bytes as if they had arrived on this link (tests, replay, fuzzing)."""
         return self._decode([(data, None)], datagram)
 
-    def _decode(
-        self, chunks: list[tuple[bytes, Any]], datagram: bool | None = None
-    ) -> list[MAVLinkMessage]:
-        out: list[MAVLinkMessage] = []
+    def _decode(self, chunks: list[tuple[bytes, Any]], datagram: bool | None = None) -> list[Any]:
+        out: list[Any] = []
         c = self.counters
         if datagram is None:
             datagram = self._datagram
@@ -884,7 +883,14 @@ class Link:
                 c.bytes_in += len(data)
                 n_before = len(out)
                 self._parse(data, out, True)
-                if addr is not None and len(out) > n_before:
+                # udpin replies follow the last sender of a valid message (junk cannot
+                # redirect them); with signing only a verified signature moves them, so an
+                # unsigned HEARTBEAT, accepted as such, cannot either.
+                if (
+                    addr is not None
+                    and len(out) > n_before
+                    and (self._key is None or any(m._signed for m in out[n_before:]))
+                ):
                     self._t.accept_peer(addr)
         else:
             for data, _ in chunks:
@@ -894,7 +900,7 @@ class Link:
                 self._rx = buf[used:] if used < len(buf) else b""
         return out
 
-    def _parse(self, buf: bytes, out: list[MAVLinkMessage], final: bool) -> int:
+    def _parse(self, buf: bytes, out: list[Any], final: bool) -> int:
         """Append every valid message in buf to out; return how many bytes were consumed.
 
         final: the buffer is a whole datagram, so an incomplete frame at its end is malformed
@@ -1079,7 +1085,7 @@ class Link:
 # dispatch and link loss
 
 
-Handler = Callable[[Any], None]
+Handler = Callable[[Any], object]
 
 
 class Dispatcher:

@@ -6,6 +6,7 @@ they are on the wire (float32 params, uint32 custom_mode)."""
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import pytest
@@ -24,7 +25,7 @@ from firmware_interface.scenario import ArmConfig
 
 
 @pytest.fixture
-def wire() -> Link:
+def wire() -> Iterator[Link]:
     link = Link("udpout:127.0.0.1:9", source_system=255, source_component=190)
     yield link
     link.close()

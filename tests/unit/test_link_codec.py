@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 import pytest
@@ -35,7 +37,7 @@ def _f32(x: float) -> float:
     return float(struct.unpack("<f", struct.pack("<f", x))[0])
 
 
-def _random_args(cls: type, rng: np.random.Generator) -> list[object]:
+def _random_args(cls: Any, rng: np.random.Generator) -> list[object]:
     """Constructor arguments (fieldnames order) with random in-range values; floats exactly
     representable in their wire type so decoded values compare equal."""
     alen = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
@@ -140,7 +142,7 @@ def test_decode_agrees_with_pymavlink_for_every_message(signed: bool) -> None:
 
 
 @pytest.fixture
-def pair() -> tuple[Link, Link]:
+def pair() -> Iterator[tuple[Link, Link]]:
     tx = Link("udpout:127.0.0.1:9", source_system=1, source_component=1)
     rx = Link("udpout:127.0.0.1:9")
     yield tx, rx
@@ -247,7 +249,12 @@ def test_pymavlink_send_helpers_share_sequence_and_counters() -> None:
     rx = Link("udpout:127.0.0.1:9")
     try:
         frames: list[bytes] = []
-        link._t.write = lambda data: frames.append(data) or True  # type: ignore[method-assign]
+
+        def capture(data: bytes) -> bool:
+            frames.append(data)
+            return True
+
+        link._t.write = capture  # type: ignore[method-assign]
         link.send(link.mav.heartbeat_encode(2, 12, 1, 0, 4))
         link.mav.heartbeat_send(2, 12, 1, 0, 4)  # pymavlink's own packer through mav.file
         link.send(link.mav.heartbeat_encode(2, 12, 1, 0, 4))
