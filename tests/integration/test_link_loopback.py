@@ -5,8 +5,11 @@ unsigned third party, wrong keys and replays. Ports are picked by the OS (port 0
 
 from __future__ import annotations
 
+import socket
 import threading
+import time
 
+import numpy as np
 import pytest
 
 from firmware_interface.link import Link, LinkError, LinkLostError, mavlink2
@@ -49,8 +52,6 @@ def _attitude_target(mav: mavlink2.MAVLink) -> mavlink2.MAVLink_message:
 
 def _collect(link: Link, n: int, timeout: float = WAIT_S) -> list[mavlink2.MAVLink_message]:
     """Poll until n messages arrived or the wall-clock budget is spent."""
-    import time
-
     out: list[mavlink2.MAVLink_message] = []
     deadline = time.monotonic() + timeout
     while len(out) < n:
@@ -195,3 +196,48 @@ def test_wrong_key_and_replay_are_rejected() -> None:
             assert [m.get_type() for m in got] == ["HEARTBEAT"]
             assert ap.counters.bad_signature == 2
             assert ap.counters.received == 2
+
+
+def test_flood_of_bad_datagrams_is_counted_and_changes_nothing() -> None:
+    """Issue 4 "Bad input": 10,000 random datagrams plus truncated and CRC-corrupted frames
+    sent to a udpin link while a real sender streams: every real message arrives, every bad one
+    is counted, replies still go to the real sender, nothing raises."""
+    rng = np.random.default_rng(2024)
+    with (
+        Link("udpin:127.0.0.1:0", name="offboard") as srv,
+        Link(f"udpout:127.0.0.1:{srv.local_address[1]}", source_system=255) as legit,
+    ):
+        junk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        dest = srv.local_address
+        good = legit.encode(_attitude_target(legit.mav))
+        n_random = n_trunc = n_crc = 0
+        got: list[mavlink2.MAVLink_message] = []
+        try:
+            for batch in range(100):
+                for _ in range(100):  # random bytes, 1..300 long
+                    junk.sendto(rng.bytes(int(rng.integers(1, 301))), dest)
+                    n_random += 1
+                for _ in range(10):  # a real frame cut short
+                    junk.sendto(good[: int(rng.integers(1, len(good)))], dest)
+                    n_trunc += 1
+                for _ in range(10):  # a real frame with one payload byte changed
+                    bad = bytearray(good)
+                    k = int(rng.integers(10, len(good) - 2))
+                    bad[k] ^= int(rng.integers(1, 256))
+                    junk.sendto(bytes(bad), dest)
+                    n_crc += 1
+                legit.send(_hil_sensor(legit.mav, batch))
+                # the real message is sent last: when it is out, the batch has been parsed
+                got += _collect(srv, 1)
+        finally:
+            junk.close()
+        assert [m.time_usec for m in got] == list(range(100))
+        c = srv.counters
+        assert c.received == 100 and c.dropped == 0
+        assert c.bad_crc >= n_crc
+        # every truncated frame, and every random datagram, is at least one counted failure
+        assert c.malformed + c.bad_crc + c.unknown_id >= n_random + n_trunc + n_crc
+        # replies still go to the real sender, not to the flood's source port
+        assert srv.peer_address[1] == legit.local_address[1]
+        srv.send(srv.mav.heartbeat_encode(2, 12, 1, 0, 4))
+        assert [m.get_type() for m in _collect(legit, 1)] == ["HEARTBEAT"]
