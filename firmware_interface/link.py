@@ -235,6 +235,18 @@ class _Transport:
         raise NotImplementedError
 
 
+def _make_ready(fd: int) -> Callable[[int], list[Any]]:
+    """A zero-timeout readability check for fd: `ready(0)` is truthy if a read would not block.
+
+    select.poll (registered once) costs ~0.6 us against ~2.3 us for a recv that raises
+    BlockingIOError on an empty socket, and poll() is called every 4 ms tick by three programs."""
+    if hasattr(select, "poll"):
+        poller = select.poll()
+        poller.register(fd, select.POLLIN)
+        return poller.poll
+    return lambda _timeout: select.select([fd], [], [], 0)[0]  # pragma: no cover - Windows
+
+
 def _udp_socket(family: int) -> socket.socket:
     sock = socket.socket(family, socket.SOCK_DGRAM)
     # The kernel caps the size at net.core.rmem_max; a refusal is harmless.
@@ -268,6 +280,7 @@ class _Udp(_Transport):
             self.sock.close()
             raise LinkError(f"{self.name}: cannot open UDP socket: {exc}") from exc
         self._fd = self.sock.fileno()
+        self._ready = _make_ready(self._fd)
 
     def fileno(self) -> int:
         return self._fd
@@ -282,6 +295,9 @@ class _Udp(_Transport):
         return (str(addr[0]), int(addr[1]))
 
     def recv(self) -> list[tuple[bytes, Any]]:
+        ready = self._ready
+        if not ready(0):
+            return []
         out: list[tuple[bytes, Any]] = []
         recvfrom = self.sock.recvfrom
         for _ in range(_MAX_DATAGRAMS_PER_POLL):
@@ -292,9 +308,11 @@ class _Udp(_Transport):
             except ConnectionRefusedError:
                 # Linux reports an ICMP port-unreachable from an earlier sendto here: the
                 # peer is not listening (yet). Not an input error; keep reading.
-                continue
+                pass
             except OSError as exc:
                 raise LinkError(f"{self.name}: receive failed: {exc}") from exc
+            if not ready(0):
+                break
         return out
 
     def accept_peer(self, addr: Any) -> None:
@@ -327,12 +345,14 @@ class _TcpStream(_Transport):
         self._fd = -1
         self._out = bytearray()
         self._eof = False
+        self._ready: Callable[[int], list[Any]] = lambda _timeout: []
 
     def _attach(self, sock: socket.socket) -> None:
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         sock.setblocking(False)
         self.sock = sock
         self._fd = sock.fileno()
+        self._ready = _make_ready(self._fd)
 
     def fileno(self) -> int:
         return self._fd
@@ -354,6 +374,8 @@ class _TcpStream(_Transport):
             return []
         if self._eof:
             raise LinkLostError(f"{self.name}: peer closed the connection")
+        if not self._ready(0):
+            return []
         chunks: list[bytes] = []
         while True:
             try:
