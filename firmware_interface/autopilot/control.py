@@ -26,7 +26,8 @@ from firmware_interface.autopilot.params import AutopilotParams
 __all__ = ["AttitudeController", "PositionController", "attitude_error", "rot9_from_b3_yaw"]
 
 Rot9 = tuple[float, ...]
-_I_ZONE2 = 0.35**2  # |e_R| below 0.35 (about 20 deg): the arm gravity alone needs ~18 deg of P error
+# |e_R| below 0.35 (about 20 deg): the arm's gravity torque alone needs ~18 deg of P-only error.
+_I_ZONE2 = 0.35**2
 
 
 def attitude_error(R: Rot9, R_d: Rot9) -> tuple[float, float, float]:
