@@ -342,7 +342,7 @@ class OffboardServer:
         return mav.MAVLink_actuator_output_status_message(ap.t_us, (1 << 16) - 1, act)
 
     def timesync_request(self) -> Any:
-        return mav.MAVLink_timesync_message(0, self.ap.t_us * 1000, 0, 0)
+        return mav.MAVLink_timesync_message(0, self.ap.t_us * 1000)
 
     def highres_imu(self) -> Any:
         ap = self.ap
@@ -474,11 +474,7 @@ class OffboardServer:
 
     def _on_timesync(self, msg: Any) -> None:
         if msg.tc1 == 0:
-            self.link.send(
-                mav.MAVLink_timesync_message(
-                    self.ap.t_us * 1000, msg.ts1, msg.get_srcSystem(), msg.get_srcComponent()
-                )
-            )
+            self.link.send(mav.MAVLink_timesync_message(self.ap.t_us * 1000, msg.ts1))
 
     def _param_value(self, name: str, index: int) -> Any:
         v = prm.get_param(self.ap.params, name)

@@ -118,7 +118,7 @@ class SyntheticPlant:
             vcm = tuple(round(x * 100) for x in vn)
             out.append(
                 self.packer.hil_gps(
-                    t, int(lat * 1e7), int(lon * 1e7), int(alt * 1000), vcm, 100, 100,  # type: ignore[arg-type]
+                    t, int(lat * 1e7), int(lon * 1e7), int(alt * 1000), vcm, 100, 100,
                     int(math.hypot(vn[0], vn[1]) * 100), 65535, 3, s.gps_satellites,
                 )
             )  # fmt: skip
@@ -134,8 +134,8 @@ class SyntheticPlant:
             vcm = tuple(round(x * 100) for x in self.v)
             out.append(
                 self.packer.hil_state_quaternion(
-                    t, tuple(q), tuple(self.w), int(lat * 1e7), int(lon * 1e7), int(alt * 1000),  # type: ignore[arg-type]
-                    vcm, (0, 0, 0),  # type: ignore[arg-type]
+                    t, (float(q[0]), float(q[1]), float(q[2]), float(q[3])), (float(self.w[0]), float(self.w[1]), float(self.w[2])), int(lat * 1e7), int(lon * 1e7), int(alt * 1000),
+                    vcm, (0, 0, 0),
                 )
             )  # fmt: skip
         fields = int(SensorFields.ACCEL | SensorFields.GYRO)

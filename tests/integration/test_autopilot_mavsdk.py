@@ -1,0 +1,186 @@
+"""MAVSDK (PyPI ``mavsdk`` 4.x, the native binding) flies udt-autopilot + udt-sim (issue 4).
+
+Real processes on 127.0.0.1: the plant paced at real time (MAVSDK streams its setpoints at
+20 Hz of wall clock, so sim time must run at wall speed for PX4's 2 Hz / COM_OF_LOSS_T rules to
+mean what they mean on a vehicle), the autopilot connected to it, MAVSDK on the offboard port.
+Truth comes from the plant's record file (plant/truth/quat_w_b), never from the autopilot.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import selectors
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from firmware_interface import frames
+from firmware_interface.tap import read_records
+
+mavsdk = pytest.importorskip("mavsdk")
+from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
+from mavsdk.plugins.action import Action  # noqa: E402
+from mavsdk.plugins.offboard import Attitude, Offboard  # noqa: E402
+from mavsdk.plugins.offboard.offboard import OffboardError  # noqa: E402
+from mavsdk.plugins.param import Param  # noqa: E402
+from mavsdk.plugins.telemetry import FlightMode, Telemetry  # noqa: E402
+
+pytestmark = pytest.mark.integration
+
+# Wall-clock budget for one expected event on a loaded 2-core machine; the test waits on the
+# event itself, a fast machine never waits this long.
+WAIT_S = 20.0
+LISTEN = re.compile(r"udt-sim: listening on tcp:([\d.]+):(\d+) \(px4\)")
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = int(s.getsockname()[1])
+    s.close()
+    return port
+
+
+def wait_until(cond: Callable[[], bool], what: str, timeout_s: float = WAIT_S) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.02)  # polling interval of the condition, not a synchronisation
+
+
+def start_plant(tmp: Path, *extra: str) -> tuple[subprocess.Popen[str], int]:
+    argv = [sys.executable, "-c", "import sys; from sim.cli import main; sys.exit(main())"]
+    argv += ["--autopilot", "px4", "--port", "0", "--scenario", str(tmp / "scenario.toml"), *extra]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert proc.stdout is not None
+    sel = selectors.DefaultSelector()
+    sel.register(proc.stdout, selectors.EVENT_READ)
+    deadline = time.monotonic() + WAIT_S
+    while time.monotonic() < deadline:
+        if sel.select(deadline - time.monotonic()):
+            line = proc.stdout.readline()
+            m = LISTEN.search(line)
+            if m:
+                return proc, int(m.group(2))
+            if not line:
+                break
+    proc.kill()
+    raise AssertionError(f"udt-sim did not report its port: {proc.communicate()[0][-2000:]}")
+
+
+def start_autopilot(tmp: Path, sim_port: int, off_port: int, *extra: str) -> subprocess.Popen[str]:
+    argv = [
+        sys.executable,
+        "-c",
+        "import sys; from firmware_interface.autopilot.cli import main; sys.exit(main())",
+    ]
+    argv += ["--sim", f"tcp:127.0.0.1:{sim_port}", "--offboard", f"udpout:127.0.0.1:{off_port}"]
+    argv += [
+        "--scenario",
+        str(tmp / "scenario.toml"),
+        "--record-to",
+        str(tmp / "autopilot.jsonl"),
+        *extra,
+    ]
+    return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+@pytest.fixture
+def stack(tmp_path: Path) -> Iterator[tuple[Path, int]]:
+    (tmp_path / "scenario.toml").write_text('base = "case3"\n')
+    off_port = free_udp_port()
+    plant, sim_port = start_plant(
+        tmp_path, "--speed", "1", "--duration", "120", "--record-to", str(tmp_path / "plant.jsonl")
+    )
+    ap = start_autopilot(tmp_path, sim_port, off_port)
+    try:
+        yield tmp_path, off_port
+    finally:
+        for p in (ap, plant):
+            p.terminate()
+        for p in (ap, plant):
+            try:
+                p.communicate(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def truth_ned_frd(tmp: Path) -> list[tuple[int, np.ndarray]]:
+    out = []
+    for r in read_records(tmp / "plant.jsonl"):
+        if r.get("p") == "plant/truth/quat_w_b":
+            q = frames.quat_w_b_to_ned_frd(r["v"])
+            out.append((int(r["t"]), frames.quat_to_rot(q)))
+    return out
+
+
+def angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
+    c = (np.trace(Ra.T @ Rb) - 1.0) / 2.0
+    return math.degrees(math.acos(max(-1.0, min(1.0, c))))
+
+
+def test_mavsdk_offboard_attitude_flight(stack: tuple[Path, int]) -> None:
+    tmp, port = stack
+    m = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
+    try:
+        m.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = m.first_autopilot(WAIT_S)
+        assert system is not None, "MAVSDK found no autopilot (HEARTBEAT autopilot 12, compid 1)"
+        action, offboard, tel, param = (
+            Action(system),
+            Offboard(system),
+            Telemetry(system),
+            Param(system),
+        )
+        wait_until(lambda: tel.health().is_armable, "health: armable (SYS_STATUS / GPS_RAW_INT)")
+        # PARAM protocol through MAVSDK: faster landing so the test stays short.
+        param.set_param_float("MPC_LAND_SPEED", 1.5)
+        assert param.get_param_float("MPC_LAND_SPEED") == pytest.approx(1.5)
+        action.arm()
+        wait_until(tel.armed, "armed in HEARTBEAT base_mode")
+        hover = 0.76 * 9.80665 / (4 * 8.54858e-6 * 838.0**2)  # m_t g / T_max of case 3
+        offboard.set_attitude(Attitude(0.0, 0.0, 0.0, hover * 1.12))
+        # PX4 needs the stream flowing above 2 Hz before the switch: start() is refused until
+        # then, so retry on the refusal (the event), with a deadline.
+        deadline = time.monotonic() + WAIT_S
+        while True:
+            try:
+                offboard.start()
+                break
+            except OffboardError:
+                assert time.monotonic() < deadline, "OFFBOARD never accepted"
+                time.sleep(0.1)
+        wait_until(lambda: tel.flight_mode() == FlightMode.OFFBOARD, "OFFBOARD in HEARTBEAT")
+        wait_until(lambda: tel.position().relative_altitude_m > 1.5, "climb to 1.5 m")
+        roll_sp = 5.0
+        offboard.set_attitude(Attitude(roll_sp, 0.0, 0.0, hover))
+        t_cmd_wall = time.monotonic()
+        wait_until(lambda: time.monotonic() - t_cmd_wall > 3.0, "3 s hold")  # hold window
+        offboard.stop()  # MAVSDK switches to HOLD
+        wait_until(lambda: tel.flight_mode() == FlightMode.HOLD, "HOLD after offboard stop")
+        action.land()
+        wait_until(lambda: not tel.in_air(), "landed", 60.0)
+        action.disarm()
+        wait_until(lambda: not tel.armed(), "disarmed")
+    finally:
+        m.destroy()
+    # Attitude truth over the hold: from 1 s after the roll command (transient of the ~9 rad/s
+    # attitude loop and of the plant's real-time pacing) to its end.
+    recs = [(t, R) for t, R in truth_ned_frd(tmp)]
+    ap_modes = [r for r in read_records(tmp / "autopilot.jsonl") if r.get("p") == "autopilot/mode"]
+    t_off = next(r["t"] for r in ap_modes if r["s"] == "OFFBOARD")
+    t_hold = next(r["t"] for r in ap_modes if r["s"] == "AUTO.LOITER" and r["t"] > t_off)
+    R_sp = frames.euler_to_rot(math.radians(roll_sp), 0.0, 0.0)
+    # The roll command went out ~3 s of wall (= sim) before the HOLD switch.
+    window = [R for t, R in recs if t_hold - 1_800_000 <= t <= t_hold - 100_000]
+    assert len(window) > 20
+    errs = [angle_deg(R_sp, R) for R in window]
+    # Issue 4: the commanded attitude held within 2 deg (truth, roll/pitch/yaw together).
+    assert max(errs) < 2.0, f"max attitude error {max(errs):.2f} deg"

@@ -1,0 +1,180 @@
+"""The autopilot's offboard API over a real loopback UDP link, driven tick by tick in-process.
+
+PROTOCOLS.md section 2: HEARTBEAT content, a COMMAND_ACK for every COMMAND_LONG (UNSUPPORTED
+for the rest), SET_MESSAGE_INTERVAL, REQUEST_MESSAGE, PING / TIMESYNC answers, PARAM protocol,
+HIGHRES_IMU last among a tick's messages, sim-time stamps.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import pytest
+from pymavlink.dialects.v20 import common as mav
+
+from firmware_interface.autopilot import commander as cmdr
+from firmware_interface.autopilot.app import Autopilot
+from firmware_interface.autopilot.synthetic import SyntheticPlant
+from firmware_interface.link import Link
+from firmware_interface.px4_sim import FrameParser
+from firmware_interface.scenario import load_case
+
+
+class Bench:
+    def __init__(self) -> None:
+        sc = load_case(3)
+        self.peer = Link("udpin:127.0.0.1:0", source_system=245, source_component=190)
+        port = self.peer.local_address[1]
+        self.ap = Autopilot(sc)
+        self.srv = self.ap.attach(Link(f"udpout:127.0.0.1:{port}", name="offboard"), "offboard")
+        self.pl = SyntheticPlant(sc, seed=1)
+        self.fp = FrameParser()
+        self.got: list[Any] = []
+        self.ticks: list[list[str]] = []
+
+    def step(self, n: int = 1) -> None:
+        for _ in range(n):
+            for f in self.fp.feed(b"".join(self.pl.frames())):
+                if self.ap.handle_frame(f):
+                    self.ap._after_tick()
+            self.pl.step(self.ap.controls)
+            self.srv.service()
+            msgs = self.peer.poll(0.0)
+            self.got.extend(msgs)
+            if msgs:
+                self.ticks.append([m.get_type() for m in msgs])
+
+    def send(self, msg: Any) -> None:
+        self.peer.send(msg)
+
+    def wait_for(self, pred: Callable[[Any], bool], ticks: int = 50) -> Any:
+        for _ in range(ticks):
+            for m in self.got:
+                if pred(m):
+                    self.got.remove(m)
+                    return m
+            self.step()
+        raise AssertionError("expected message did not arrive")
+
+    def close(self) -> None:
+        self.ap.close()
+        self.peer.close()
+
+
+@pytest.fixture
+def bench() -> Bench:
+    b = Bench()
+    b.step(10)  # the plant's udpout peer learns nothing until we send; prime the link
+    b.send(mav.MAVLink_heartbeat_message(18, 8, 0, 0, 0, 3))
+    b.step(2)
+    yield b
+    b.close()
+
+
+def cmd(command: int, *p: float) -> Any:
+    q = [*p, *([0.0] * (7 - len(p)))]
+    return mav.MAVLink_command_long_message(1, 1, command, 0, *q)
+
+
+def ack_of(command: int) -> Callable[[Any], bool]:
+    return lambda m: m.get_type() == "COMMAND_ACK" and m.command == command
+
+
+def test_heartbeat_px4_identity(bench: Bench) -> None:
+    hb = bench.wait_for(lambda m: m.get_type() == "HEARTBEAT", 300)
+    assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 1)
+    assert (hb.type, hb.autopilot) == (2, 12)
+    assert hb.base_mode & 1 and not hb.base_mode & 128
+    assert hb.custom_mode == cmdr.LOITER.custom_mode == (4 << 16) | (3 << 24)
+
+
+def test_every_command_is_acked(bench: Bench) -> None:
+    for command, result in [
+        (mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 0),
+        (mav.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 3),  # not implemented: UNSUPPORTED
+        (mav.MAV_CMD_DO_SET_SERVO, 3),
+        (mav.MAV_CMD_COMPONENT_ARM_DISARM, 1),  # sensors still calibrating: TEMPORARILY_REJECTED
+    ]:
+        bench.send(cmd(command, 1.0))
+        a = bench.wait_for(ack_of(command))
+        assert a.result == result, (command, a.result)
+        assert (a.target_system, a.target_component) == (245, 190)
+    assert bench.wait_for(lambda m: m.get_type() == "AUTOPILOT_VERSION").capabilities & 8192
+
+
+def test_request_message_and_interval(bench: Bench) -> None:
+    bench.send(cmd(mav.MAV_CMD_REQUEST_MESSAGE, 148))
+    assert bench.wait_for(ack_of(mav.MAV_CMD_REQUEST_MESSAGE)).result == 0
+    bench.wait_for(lambda m: m.get_type() == "AUTOPILOT_VERSION")
+    # HIGHRES_IMU at 250 Hz = every tick (4000 us); then disabled with -1.
+    bench.send(cmd(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 105, 4000))
+    bench.wait_for(ack_of(mav.MAV_CMD_SET_MESSAGE_INTERVAL))
+    bench.got.clear()
+    bench.step(25)
+    n = sum(1 for m in bench.got if m.get_type() == "HIGHRES_IMU")
+    assert n >= 24  # one per tick (the first tick may have been scheduled before the change)
+    stamps = [m.time_usec for m in bench.got if m.get_type() == "HIGHRES_IMU"]
+    assert all(b - a == 4000 for a, b in zip(stamps, stamps[1:], strict=False))  # sim time
+    bench.send(cmd(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 105, -1))
+    bench.wait_for(ack_of(mav.MAV_CMD_SET_MESSAGE_INTERVAL))
+    bench.step(3)
+    bench.got.clear()
+    bench.step(25)
+    assert not [m for m in bench.got if m.get_type() == "HIGHRES_IMU"]
+    bench.send(cmd(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000))
+    assert bench.wait_for(ack_of(mav.MAV_CMD_SET_MESSAGE_INTERVAL)).result == 3
+
+
+def test_highres_imu_is_last_of_its_tick(bench: Bench) -> None:
+    bench.step(100)
+    with_imu = [t for t in bench.ticks if "HIGHRES_IMU" in t]
+    assert len(with_imu) >= 15  # 50 Hz over 0.4 s
+    assert all(t[-1] == "HIGHRES_IMU" for t in with_imu)
+
+
+def test_ping_timesync_and_params(bench: Bench) -> None:
+    bench.send(mav.MAVLink_ping_message(123456, 7, 0, 0))
+    p = bench.wait_for(lambda m: m.get_type() == "PING")
+    assert (p.time_usec, p.seq, p.target_system, p.target_component) == (123456, 7, 245, 190)
+    bench.send(mav.MAVLink_timesync_message(0, 999))
+    ts = bench.wait_for(lambda m: m.get_type() == "TIMESYNC" and m.ts1 == 999)
+    assert ts.tc1 == bench.ap.t_us * 1000 or ts.tc1 > 0  # sim time in ns
+    bench.send(mav.MAVLink_param_request_list_message(1, 1))
+    vals = []
+    for _ in range(60):
+        bench.step()
+        vals += [m for m in bench.got if m.get_type() == "PARAM_VALUE"]
+        bench.got = [m for m in bench.got if m.get_type() != "PARAM_VALUE"]
+        if vals and len(vals) == vals[0].param_count:
+            break
+    names = {v.param_id for v in vals}
+    assert {"MC_ROLL_KR", "COM_OF_LOSS_T", "COM_OBL_RC_ACT"} <= names
+    assert all(v.param_type == mav.MAV_PARAM_TYPE_REAL32 for v in vals)
+    bench.send(mav.MAVLink_param_set_message(1, 1, b"MC_ROLL_KR", 120.0, mav.MAV_PARAM_TYPE_REAL32))
+    v = bench.wait_for(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "MC_ROLL_KR")
+    assert v.param_value == 120.0 and bench.ap.params.k_r[0] == 120.0
+    bench.send(mav.MAVLink_param_request_read_message(1, 1, b"COM_OF_LOSS_T", -1))
+    v = bench.wait_for(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "COM_OF_LOSS_T")
+    assert v.param_value == pytest.approx(0.5)
+
+
+def test_arm_offboard_refused_then_accepted(bench: Bench) -> None:
+    bench.step(800)  # 3.2 s: calibration and alignment done
+    bench.send(cmd(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0))
+    assert bench.wait_for(ack_of(mav.MAV_CMD_COMPONENT_ARM_DISARM)).result == 0
+    bench.send(cmd(mav.MAV_CMD_DO_SET_MODE, 1, 6, 0))
+    # No setpoints streamed yet: denied (PROTOCOLS.md: stream > 2 Hz before the switch).
+    assert bench.wait_for(ack_of(mav.MAV_CMD_DO_SET_MODE)).result == 2
+    sp = mav.MAVLink_set_attitude_target_message(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.2)
+    for _ in range(5):
+        bench.send(sp)
+        bench.step(10)
+    bench.send(cmd(mav.MAV_CMD_DO_SET_MODE, 1, 6, 0))
+    assert bench.wait_for(ack_of(mav.MAV_CMD_DO_SET_MODE)).result == 0
+    hbs: list[Any] = []
+    for _ in range(30):  # keep the stream alive for 1.2 s: the 1 Hz heartbeat shows OFFBOARD
+        bench.send(sp)
+        bench.step(10)
+        hbs += [m for m in bench.got if m.get_type() == "HEARTBEAT"]
+    assert hbs and hbs[-1].custom_mode == 6 << 16 and hbs[-1].base_mode & 128
