@@ -509,6 +509,11 @@ class _TcpServer(_TcpStream):
             return []
         return super().recv()
 
+    def write(self, data: bytes) -> bool:
+        if self.sock is None:
+            self.try_accept()
+        return super().write(data)
+
     def close(self) -> None:
         if self.listener is not None:
             self.listener.close()
