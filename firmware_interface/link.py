@@ -10,8 +10,11 @@ message classes and the `xxx_encode` builders, plus:
   frame; the plant / autopilot / companion lockstep calls `send()` and `poll()` every 4 ms tick,
   so this module splits frames, checks CRC (fastcrc when installed) and signatures itself and
   only uses pymavlink's per-class `struct.Struct` unpackers and constructors. The output is
-  byte-identical to pymavlink's packer and the decoder accepts exactly what pymavlink's robust
-  parser accepts (tests/unit/test_link_codec.py checks both for every message of the dialect);
+  byte-identical to pymavlink's packer and every valid frame decodes to the same message as
+  with pymavlink's robust parser (tests/unit/test_link_codec.py checks both for every message
+  of the dialect, signed and unsigned). Differences on bad input, both deliberate: after a bad
+  frame the scan resumes one byte after its marker (a garbled length cannot swallow the frames
+  behind it), and a signed stream's timestamp only advances on a verified signature;
 * counters per link (`LinkCounters`) for every frame that was dropped and why, so bad input is
   counted, never raised;
 * MAVLink 2 signing (`firmware_interface.signing`), wired into pymavlink's `mav.signing` so that
@@ -41,6 +44,10 @@ from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.dialects.v20.common import MAVLink_message as MAVLinkMessage
 
 from firmware_interface.signing import SigningClock, SigningConfig
+
+# MAVLink 2 always: HIL_SENSOR.id and other extension fields only exist in v2 frames
+# (PROTOCOLS.md section 1). The v20 dialect packs v2; this module's encoder writes v2 only.
+assert mavlink2.WIRE_PROTOCOL_VERSION == "2.0"
 
 __all__ = [
     "Dispatcher",
