@@ -20,6 +20,8 @@ from types import ModuleType
 import pytest
 from scipy import stats
 
+from firmware_interface.link import Link
+
 pytestmark = pytest.mark.integration
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -235,3 +237,34 @@ def test_bad_settings_refused() -> None:
         capture_output=True, text=True, timeout=WAIT_S,
     )  # fmt: skip
     assert r.returncode == 2 and "--duration" in r.stderr
+
+
+def test_link_dropped_counter_sees_the_proxy_losses() -> None:
+    """Two Links through the proxy (no jitter, so no reordering): the receiver's sequence-gap
+    count `dropped` equals the datagrams the proxy dropped, except drops after the last one
+    that arrived (a gap shows only when a later frame comes)."""
+    n = 600
+    with Link("udpin:127.0.0.1:0") as rx:
+        with lp.LossyProxy(
+            ("127.0.0.1", 0), rx.local_address, loss=0.15, seed=11, record=True
+        ) as proxy:
+            proxy.start(duration_s=60)
+            with Link(f"udpout:127.0.0.1:{proxy.listen_address[1]}") as tx:
+                up = proxy.stats["up"]
+                got = 0
+                deadline = time.monotonic() + WAIT_S
+                for k in range(n):
+                    tx.send(tx.mav.heartbeat_encode(2, 12, 1, 0, 4))
+                    if (k + 1) % 25 == 0:
+                        while up.received < k + 1:
+                            assert time.monotonic() < deadline
+                            got += len(rx.poll(0.002))
+                while got < n - up.dropped:
+                    assert time.monotonic() < deadline
+                    got += len(rx.poll(0.01))
+            proxy.stop()
+        sched = up.scheduled_s
+        trailing = len(sched) - 1 - max(k for k, s in enumerate(sched) if s is not None)
+        assert rx.counters.received == n - up.dropped
+        assert rx.counters.dropped == up.dropped - trailing
+        assert up.dropped > 0
