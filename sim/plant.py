@@ -295,6 +295,8 @@ class Plant:
             fx = c * (r[0] * vx + r[3] * vy + r[6] * vz)
             fy = c * (r[1] * vx + r[4] * vy + r[7] * vz)
             fzd = c * (r[2] * vx + r[5] * vy + r[8] * vz)
+        # physicsClientId passed positionally in this loop (cid is the client id): keyword
+        # parsing costs ~0.4 us a call and this loop makes three calls per physics step
         for _ in range(n_steps):
             w0 += (t0 - w0) * (a_up if t0 > w0 else a_dn)
             w1 += (t1 - w1) * (a_up if t1 > w1 else a_dn)
@@ -302,9 +304,7 @@ class Plant:
             w3 += (t3 - w3) * (a_up if t3 > w3 else a_dn)
             q0, q1, q2, q3 = w0 * w0, w1 * w1, w2 * w2, w3 * w3
             T0, T1, T2, T3 = kf * q0, kf * q1, kf * q2, kf * q3
-            apply_force(
-                body, -1, (fx, fy, T0 + T1 + T2 + T3 + fzd), origin, link_frame, physicsClientId=cid
-            )
+            apply_force(body, -1, (fx, fy, T0 + T1 + T2 + T3 + fzd), origin, link_frame, cid)
             apply_torque(
                 body,
                 -1,
@@ -314,9 +314,9 @@ class Plant:
                     s0 * q0 + s1 * q1 + s2 * q2 + s3 * q3,
                 ),
                 link_frame,
-                physicsClientId=cid,
+                cid,
             )
-            step_sim(physicsClientId=cid)
+            step_sim(cid)
         self._omega = [w0, w1, w2, w3]
         self.steps += n_steps
         self.time_us = self.steps * self.dt_us
@@ -326,9 +326,10 @@ class Plant:
         cid = self._client
         body = self._body
         tr = self.truth
-        pos, orn = pb.getBasePositionAndOrientation(body, physicsClientId=cid)
-        vel, omw = pb.getBaseVelocity(body, physicsClientId=cid)
-        joint = pb.getJointState(body, self._arm, physicsClientId=cid)
+        # positional physicsClientId (cid), as in advance(): once per tick, every tick
+        pos, orn = pb.getBasePositionAndOrientation(body, cid)
+        vel, omw = pb.getBaseVelocity(body, cid)
+        joint = pb.getJointState(body, self._arm, cid)
         qx, qy, qz, qw = orn
         r = _rot(qw, qx, qy, qz)
         ob = (
@@ -401,9 +402,8 @@ class Plant:
         a tip sliding down a wall drags the wall down).
         """
         tr = self.truth
-        cps = pb.getContactPoints(
-            self._surface, self._body, -1, self._arm, physicsClientId=self._client
-        )
+        # (bodyA, bodyB, linkIndexA, linkIndexB, physicsClientId) positionally, as in advance()
+        cps = pb.getContactPoints(self._surface, self._body, -1, self._arm, self._client)
         if not cps:
             tr.force_w = (0.0, 0.0, 0.0)
             tr.force_e = (0.0, 0.0, 0.0)
