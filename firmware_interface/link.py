@@ -580,7 +580,7 @@ _MAVLINK_MAP: dict[int, type[MAVLinkMessage]] = mavlink2.mavlink_map
 
 
 class _DecodePlan:
-    __slots__ = ("cls", "crc_extra", "fields", "simple", "size", "unpack", "zeros")
+    __slots__ = ("build", "cls", "crc_extra", "fields", "simple", "size", "unpack", "zeros")
 
     def __init__(self, cls: type[MAVLinkMessage]) -> None:
         self.cls = cls
@@ -605,6 +605,24 @@ class _DecodePlan:
         self.simple = orders == list(range(len(orders))) and all(
             length == 1 and not is_str for _, length, is_str in spec
         )
+        self.build = self._builder()
+
+    def _builder(self) -> Callable[[tuple[Any, ...]], MAVLinkMessage]:
+        """cls(...) from the unpacked tuple t, as one generated expression: the reordering,
+        array slicing and string stripping pymavlink's decode does in a loop per message."""
+        if self.simple:
+            cls = self.cls
+            return lambda t: cls(*t)
+        args = []
+        for tip, length, is_str in self.fields:
+            if length == 1:
+                args.append(f"t[{tip}].rstrip(b'\\x00')" if is_str else f"t[{tip}]")
+            else:
+                args.append(f"list(t[{tip}:{tip + length}])")
+        namespace: dict[str, Any] = {"cls": self.cls}
+        # Source built only from integers and the fixed text above (no external input).
+        exec(f"def build(t):\n    return cls({', '.join(args)})\n", namespace)
+        return namespace["build"]
 
 
 class _PackPlan:
@@ -1030,18 +1048,7 @@ class Link:
             elif mlen > size:
                 payload = payload[:size]
             try:
-                t = plan.unpack(payload)
-                if plan.simple:
-                    m = plan.cls(*t)
-                else:
-                    args: list[Any] = []
-                    for tip, length, is_str in plan.fields:
-                        if length == 1:
-                            v = t[tip]
-                            args.append(v.rstrip(b"\x00") if is_str else v)
-                        else:
-                            args.append(list(t[tip : tip + length]))
-                    m = plan.cls(*args)
+                m = plan.build(plan.unpack(payload))
             except Exception:  # a payload the generated class refuses: count, never raise
                 c.malformed += 1
                 i += total
