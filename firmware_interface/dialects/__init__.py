@@ -336,6 +336,11 @@ class Dialect(ABC):
             int(time_boot_ms) & 0xFFFFFFFF, t.system, t.component, mask, q, *rates, thrust,
         )  # fmt: skip
 
+    def offboard_setup(self, target: TargetLike = None) -> list[Msg]:
+        """Messages to send once before entering `offboard_mode` (none for PX4; ArduPilot's
+        GUID_OPTIONS thrust parameter)."""
+        return []
+
     def _check_thrust(self, thrust_norm: float) -> float:
         return _thrust_norm(thrust_norm)
 

@@ -100,6 +100,9 @@ class ArduPilotDialect(Dialect):
             MAV_PARAM_TYPE_INT32,
         )  # fmt: skip
 
+    def offboard_setup(self, target: TargetLike = None) -> list[Msg]:
+        return [self.ardupilot_thrust_params(target)]
+
     def arm_servo(
         self, value_m1_p1: float, arm_cfg: ArmServoConfig, target: TargetLike = None
     ) -> Msg:

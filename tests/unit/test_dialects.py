@@ -202,6 +202,9 @@ def test_ardupilot_thrust_param(wire: Link) -> None:
     assert p.get_type() == "PARAM_SET"
     assert p.param_id == "GUID_OPTIONS"
     assert p.param_value == 8.0  # bit 3: thrust is thrust (PROTOCOLS.md section 4)
+    (setup,) = APM.offboard_setup()
+    assert roundtrip(wire, setup).param_id == "GUID_OPTIONS"
+    assert PX4.offboard_setup() == []
 
 
 # -- arm servo -----------------------------------------------------------------------------
