@@ -388,11 +388,62 @@ class _Inputs:
         return WrenchEstimate(t_us, f, t, fe, force_w)
 
 
-class KalmanWrenchObserver:
-    """The Kalman wrench observer on filterpy (two filters: translational W, rotational B)."""
+class _SteadyGain:
+    """Fixed-gain form of a converged filter: x = F x + B u; x += K (z - H x).
 
-    def __init__(self, scenario: Scenario) -> None:
+    With constant F, Q, H, R (a constant control period) the filter's covariance converges to
+    its steady state within a few seconds, after which filterpy's full update only recomputes
+    the same P and K. Once P has stopped changing (relative change below ``rtol`` for ``n``
+    consecutive samples) the observer uses the converged K; any change of the sample period
+    returns to the full filterpy update. The two agree to round-off (tested).
+    """
+
+    __slots__ = ("B", "F", "H", "K", "P_prev", "active", "count", "n", "rtol")
+
+    def __init__(self, n: int = 25, rtol: float = 1e-10) -> None:
+        self.n = n
+        self.rtol = rtol
+        self.count = 0
+        self.P_prev: Mat | None = None
+        self.active = False
+        self.F = self.B = self.H = self.K = np.zeros((0, 0))
+
+    def watch(self, kf: KalmanFilter) -> None:
+        P = kf.P
+        if self.P_prev is not None and np.max(np.abs(P - self.P_prev)) <= self.rtol * np.max(
+            np.abs(P)
+        ):
+            self.count += 1
+        else:
+            self.count = 0
+        self.P_prev = P.copy()
+        if self.count >= self.n:
+            self.F, self.B, self.H, self.K = kf.F, kf.B, kf.H, kf.K.copy()
+            self.active = True
+
+    def reset(self) -> None:
+        self.active = False
+        self.count = 0
+        self.P_prev = None
+
+    def step(self, kf: KalmanFilter, u: Mat, z: Mat) -> None:
+        x = self.F @ kf.x + self.B @ u
+        kf.x = x + self.K @ (z - self.H @ x)
+
+
+class KalmanWrenchObserver:
+    """The Kalman wrench observer on filterpy (two filters: translational W, rotational B).
+
+    ``steady_state_gain`` (default on) switches each filter to its converged gain once the
+    covariance has settled (see ``_SteadyGain``); off, every sample runs filterpy's full
+    predict / update.
+    """
+
+    def __init__(self, scenario: Scenario, steady_state_gain: bool = True) -> None:
         self.io = _Inputs(scenario)
+        self.steady_state_gain = steady_state_gain
+        self._ss_t = _SteadyGain()
+        self._ss_r = _SteadyGain()
         ob = scenario.companion.observer
         self.cfg = ob
         self.kf_t = KalmanFilter(dim_x=6, dim_z=6, dim_u=3)
@@ -407,6 +458,8 @@ class KalmanWrenchObserver:
     def _set_dt(self, dt: float) -> None:
         if dt == self._dt_cached:
             return
+        self._ss_t.reset()
+        self._ss_r.reset()
         c = self.cfg
         self.kf_t.F, self.kf_t.B, self.kf_t.Q = translational_model(
             dt, self.io.m, c.q_velocity, c.q_force
@@ -457,10 +510,19 @@ class KalmanWrenchObserver:
         elif dt > 0.0:
             self._set_dt(dt)
             # Zero-order hold: the inputs of the previous sample drive the prediction.
-            self.kf_t.predict(u=self._u_t)
-            self.kf_t.update(np.concatenate([f_raw, v_w]))
-            self.kf_r.predict(u=self._u_r)
-            self.kf_r.update(w_b)
+            z_t = np.concatenate([f_raw, v_w]).reshape(6, 1)
+            z_r = w_b.reshape(3, 1)
+            for kf, ss, u, z in (
+                (self.kf_t, self._ss_t, self._u_t, z_t),
+                (self.kf_r, self._ss_r, self._u_r, z_r),
+            ):
+                if ss.active:
+                    ss.step(kf, u, z)
+                else:
+                    kf.predict(u=u)
+                    kf.update(z)
+                    if self.steady_state_gain:
+                        ss.watch(kf)
         self._u_t = translational_input(T, R, io.m, io.g).reshape(3, 1)
         self._u_r = rotational_input(tau, w_b, io.J).reshape(3, 1)
         xt = self.kf_t.x

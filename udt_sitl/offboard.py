@@ -68,6 +68,8 @@ MSG_ID_HIGHRES_IMU = 105
 MSG_ID_ATTITUDE_QUATERNION = 31
 MSG_ID_LOCAL_POSITION_NED = 32
 MSG_ID_ACTUATOR_OUTPUT_STATUS = 375
+#: ATTITUDE, GLOBAL_POSITION_INT, ATTITUDE_TARGET, ODOMETRY (PX4 onboard defaults, unused here).
+UNUSED_STREAMS = (30, 33, 83, 331)
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_AUTOPILOT_INVALID = 8
 
@@ -152,7 +154,10 @@ class OffboardNode:
 
     def _request_streams(self) -> None:
         hz = self.control_hz
-        msgs = [
+        # Streams of PX4's onboard set that the node does not read are switched off: every one
+        # costs packing, parsing and dispatch in two programs per tick.
+        msgs = [self.d.set_message_interval(m, 0.0) for m in UNUSED_STREAMS]
+        msgs += [
             self.d.set_message_interval(MSG_ID_ATTITUDE_QUATERNION, hz),
             self.d.set_message_interval(MSG_ID_LOCAL_POSITION_NED, hz),
             self.d.set_message_interval(MSG_ID_ACTUATOR_OUTPUT_STATUS, hz),
@@ -262,9 +267,18 @@ class OffboardNode:
             out.append(self.d.debug_vect("F_EXT", t_us, f_ned))
             out.append(self.d.debug_vect("M_EXT", t_us, m_ned))
         out.append(self.d.attitude_target(t_us // 1000, sp.q_ned_frd.tolist(), sp.thrust_norm))
-        self.link.send_many(out)
+        self._send_step(out)
         self.steps += 1
         self._record(t_us, sp)
+
+    def _send_step(self, msgs: list[Any]) -> None:
+        """The step's messages in order, as ONE write: on UDP one datagram with several MAVLink
+        frames (PX4 and ArduPilot parse every frame of a datagram), which keeps the setpoint
+        last and costs one sendto instead of three to five per step."""
+        link = self.link
+        frames = [link.encode(m) for m in msgs]
+        link.counters.sent += len(frames)
+        link.send_bytes(b"".join(frames))
 
     def _request(self, req: Request, value: float, t_us: int) -> list[Any]:
         d = self.d
@@ -417,6 +431,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     node._say(f"plan: {plan.describe()}; listening on {args.connect} ({args.autopilot})")
     rc = 1
     step_cost: list[float] = []
+    cpu0 = time.process_time()
+    steps0 = node.steps
     try:
         rc = _run(node, link, args.wait_timeout, args.silence_timeout, step_cost)
     except KeyboardInterrupt:
@@ -429,8 +445,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.summary_out is not None:
             summ = node.summary()
             if step_cost:
+                # Wall time of dispatch + step + send (includes preemption by the other programs
+                # of a lockstep run), and the process CPU time per step (receive, parse, step, send).
                 c = np.asarray(step_cost) * 1e6
                 summ["step_cost_us"] = {"mean": float(c.mean()), "p99": float(np.percentile(c, 99))}
+                n = max(1, node.steps - steps0)
+                summ["cpu_per_step_us"] = (time.process_time() - cpu0) * 1e6 / n
             Path(args.summary_out).parent.mkdir(parents=True, exist_ok=True)
             Path(args.summary_out).write_text(
                 json.dumps(summ, indent=1, allow_nan=False, default=str)

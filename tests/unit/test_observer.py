@@ -23,6 +23,7 @@ from udt_sitl.observer import (
     ObserverDivergedError,
     accel_force_w,
     arm_gravity_wrench,
+    contact_wrench,
     force_in_e,
     kalman_predict,
     kalman_update,
@@ -303,3 +304,47 @@ def test_divergence_raises() -> None:
             np.array([1.0, 0, 0, 0]),
             thrust_n=7.0,
         )
+
+
+def test_steady_state_gain_matches_full_filter() -> None:
+    # The fixed-gain shortcut after covariance convergence gives the full filterpy result to
+    # round-off, and it really engages (not a vacuous comparison).
+    rng = np.random.default_rng(5)
+    fast, full = KalmanWrenchObserver(SC), KalmanWrenchObserver(SC, steady_state_gain=False)
+    R = rot_x(math.radians(-6.0))
+    T = hover_thrust()
+    for t, a, g, v, q in synth(1000, lambda k: np.array([0.0, 0.5, -0.3]) * (k > 600), rng, R, T):
+        ea = fast.update(t, a, g, v, q, thrust_n=T, joint_rad=-0.8)
+        eb = full.update(t, a, g, v, q, thrust_n=T, joint_rad=-0.8)
+        # Round-off of a handful of 6x6 products on ~10 N values.
+        assert_allclose(ea.force_w, eb.force_w, rtol=0, atol=1e-12)
+        assert_allclose(ea.torque_b, eb.torque_b, rtol=0, atol=1e-12)
+    assert fast._ss_t.active and fast._ss_r.active
+    assert not full._ss_t.active
+
+
+def test_finish_matches_pure_functions() -> None:
+    # The float fast path of D / bias / E equals contact_wrench + force_in_e.
+    rng = np.random.default_rng(9)
+    obs = KalmanWrenchObserver(SC)
+    io = obs.io
+    io.bias_f_b = np.array([0.01, -0.02, 0.05])
+    io.bias_t_b = np.array([0.001, 0.002, -0.003])
+    io.calibrated = True
+    a = SC.arm
+    for _ in range(20):
+        R = quat_to_R(rng.normal(size=4))
+        alpha = rng.uniform(-1.4, 1.4)
+        f_w, t_b = rng.normal(size=3), rng.normal(size=3) * 0.1
+        est = io.finish(0, f_w, t_b, R, alpha)
+        d_f, d_t = arm_gravity_wrench(R, alpha, a.mass_kg, a.cog_m, a.joint_offset_m, G)
+        f, t = contact_wrench(f_w, t_b, R, d_f, d_t, io.bias_f_b, io.bias_t_b)
+        assert_allclose(est.force_w, f, atol=1e-14)
+        assert_allclose(est.torque_b, t, atol=1e-14)
+        assert_allclose(est.force_e, force_in_e(f, R, alpha), atol=1e-14)
+
+
+def quat_to_R(q: np.ndarray) -> np.ndarray:
+    from firmware_interface.frames import quat_to_rot
+
+    return quat_to_rot(q / np.linalg.norm(q))
