@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import operator
 import select
 import socket
 import struct
@@ -626,48 +625,36 @@ class _DecodePlan:
 
 
 class _PackPlan:
-    __slots__ = ("array_lengths", "crc_extra", "get", "msgid", "n_get", "pack", "size")
+    __slots__ = ("crc_extra", "msgid", "pack_fields", "size")
 
     def __init__(self, msg: MAVLinkMessage) -> None:
         cls = type(msg)
         self.msgid = int(cls.id)
         self.crc_extra = bytes([cls.crc_extra])
-        self.pack = cls.unpacker.pack
         self.size = cls.unpacker.size
         ftype = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
-        names: list[str] = []
-        arrays: list[int] = []
+        args: list[str] = []
         for name, alen in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True):
+            if not name.isidentifier():  # pragma: no cover - generated names always are
+                raise LinkError(f"{cls.msgname}: unexpected field name {name!r}")
             if ftype[name] == "char" and alen > 0 and hasattr(msg, f"_{name}_raw"):
                 # pymavlink keeps the raw bytes of strings in _<name>_raw and packs those.
-                names.append(f"_{name}_raw")
-                arrays.append(0)
+                args.append(f"m._{name}_raw")
+            elif alen > 0 and ftype[name] != "char":
+                # Element by element, as pymavlink's pack does (a short array is an error).
+                args.extend(f"m.{name}[{k}]" for k in range(alen))
             else:
-                names.append(name)
-                arrays.append(alen if ftype[name] != "char" else 0)
-        self.get = operator.attrgetter(*names)
-        self.n_get = len(names)
-        self.array_lengths = tuple(arrays) if any(arrays) else ()
+                args.append(f"m.{name}")
+        namespace: dict[str, Any] = {"pack": cls.unpacker.pack}
+        # Source built only from the generated class's field names (checked identifiers above):
+        # the same argument list pymavlink's own pack() passes, without its per-frame objects.
+        exec(f"def pack_fields(m):\n    return pack({', '.join(args)})\n", namespace)
+        self.pack_fields: Callable[[MAVLinkMessage], bytes] = namespace["pack_fields"]
 
     def payload(self, msg: MAVLinkMessage) -> bytes:
-        values = self.get(msg)
-        if self.n_get == 1:
-            values = (values,)
-        if self.array_lengths:
-            flat: list[Any] = []
-            for v, alen in zip(values, self.array_lengths, strict=True):
-                if alen:
-                    if len(v) < alen:
-                        raise LinkError(
-                            f"{msg.get_type()}: an array field has {len(v)} items, needs {alen}"
-                        )
-                    flat.extend(v[:alen])
-                else:
-                    flat.append(v)
-            values = tuple(flat)
         try:
-            return self.pack(*values)
-        except struct.error as exc:
+            return self.pack_fields(msg)
+        except (struct.error, IndexError, TypeError, AttributeError) as exc:
             raise LinkError(f"{msg.get_type()}: cannot pack field values: {exc}") from exc
 
 
