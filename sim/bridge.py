@@ -326,6 +326,16 @@ class Px4Bridge:
         """True once the first HIL_ACTUATOR_CONTROLS arrived."""
         return self._lockstep
 
+    def summary(self) -> str:
+        """Link counters, one line (malformed input is counted here, never raised)."""
+        c, p = self.counters, self.parser
+        return (
+            f"ticks={c.ticks} answers={c.answers} stale_answers={c.stale_answers} "
+            f"commands={c.commands} heartbeats={c.heartbeats} ignored={c.ignored} "
+            f"frames_in={p.frames} bad_crc={p.bad_crc} garbage_bytes={p.garbage_bytes} "
+            f"unknown_msgid={p.unknown_msgid}"
+        )
+
     def listen(self) -> int:
         srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -381,8 +391,8 @@ class Px4Bridge:
         if self._first_sent_us < 0:
             self._first_sent_us = t
         self._last_sent_us = t
-        self._send(data)
         self.counters.ticks += 1
+        self._send(data)
         for h in self.hooks:
             h(plant)
 
@@ -392,7 +402,7 @@ class Px4Bridge:
             self._conn.sendall(data)
         except OSError as exc:
             raise AutopilotGoneError(
-                f"the autopilot connection failed at sim time {self.plant.time_us} us: {exc}"
+                f"autopilot gone: the connection failed at sim time {self.plant.time_us} us: {exc}"
             ) from None
 
     def _receive(self, timeout_s: float) -> bool:
@@ -406,11 +416,11 @@ class Px4Bridge:
             return False
         except OSError as exc:
             raise AutopilotGoneError(
-                f"the autopilot connection failed at sim time {self.plant.time_us} us: {exc}"
+                f"autopilot gone: the connection failed at sim time {self.plant.time_us} us: {exc}"
             ) from None
         if not data:
             raise AutopilotGoneError(
-                f"the autopilot closed the simulator connection at sim time {self.plant.time_us} us"
+                f"autopilot gone: it closed the simulator connection at sim time {self.plant.time_us} us"
             )
         handlers = self._handlers
         for fr in self.parser.feed(data):
@@ -513,6 +523,14 @@ class ArduPilotBridge:
         self._carry = 0.0
         self._servo_index = plant.scenario.arm.ardupilot_servo - 1
 
+    def summary(self) -> str:
+        """Link counters, one line (malformed packets are counted here, never raised)."""
+        c = self.counters
+        return (
+            f"packets={c.packets} replies={c.replies} duplicates={c.duplicates} "
+            f"malformed={c.malformed} resets={c.resets} missed_frames={c.missed_frames}"
+        )
+
     def listen(self) -> int:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         s.bind((self.host, self.port))
@@ -586,8 +604,8 @@ class ArduPilotBridge:
             n = self.steps_for(pkt.frame_rate)
             self.pacer.wait_until(plant.time_us + n * plant.dt_us)
             plant.advance(n)
+            c.replies += 1  # counted first: a reply on the wire is always in the counters
             sock.sendto(self._reply(), addr)
-            c.replies += 1
             for h in self.hooks:
                 h(plant)
 

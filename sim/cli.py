@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     hooks: list = [StatusPrinter(pacer)]
     if tap.enabled:
         hooks.append(TruthRecorder(tap, run.record_rate_hz))
-    bridge: Px4Bridge | ArduPilotBridge
+    bridge: Px4Bridge | ArduPilotBridge | None = None
     try:
         if args.autopilot == "px4":
             port = run.sim_port if args.port is None else args.port
@@ -143,6 +143,9 @@ def main(argv: list[str] | None = None) -> int:
         print("udt-sim: interrupted", file=sys.stderr, flush=True)
         return EXIT_ERROR
     finally:
+        if bridge is not None:
+            print(f"udt-sim: link: {bridge.summary()}", file=sys.stderr, flush=True)
+            bridge.close()
         tap.close()
         plant.close()
 

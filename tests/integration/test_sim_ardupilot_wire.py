@@ -8,6 +8,7 @@ import json
 import math
 import re
 import selectors
+import signal
 import socket
 import subprocess
 import sys
@@ -203,6 +204,10 @@ def test_malformed_input_counted_and_survived(sim) -> None:
     ap.send(2)
     assert ap.reply()["timestamp"] == pytest.approx(0.002, abs=1e-12)
     assert proc.poll() is None
+    proc.send_signal(signal.SIGINT)  # stop it; it prints its link counters on the way out
+    proc.wait(timeout=WAIT_S)
+    err = proc.stderr.read() if proc.stderr else ""
+    assert "malformed=4 " in err and "replies=2 " in err, err
 
 
 def test_silence_after_the_first_packet_is_a_lockstep_timeout(tmp_path: Path) -> None:

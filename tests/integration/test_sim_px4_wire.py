@@ -275,6 +275,11 @@ def test_malformed_bytes_are_survived(sim: tuple[subprocess.Popen[str], FakePx4]
     s, _ = px4.next_sensor()
     assert s.time_usec == t + PERIOD_US
     assert proc.poll() is None
+    px4.close()  # autopilot gone: the plant exits 4 and prints its link counters
+    assert proc.wait(timeout=WAIT_S) == 4
+    err = proc.stderr.read() if proc.stderr else ""
+    m = re.search(r"bad_crc=(\d+) garbage_bytes=(\d+)", err)
+    assert m and int(m.group(1)) >= 1 and int(m.group(2)) >= 10, err
 
 
 def test_duration_ends_with_exit_0(tmp_path: Path) -> None:
@@ -323,7 +328,7 @@ def test_autopilot_gone_exits_non_zero(tmp_path: Path) -> None:
     px4.close()
     rc = proc.wait(timeout=WAIT_S)
     err = proc.stderr.read() if proc.stderr else ""
-    assert rc == 4 and "closed" in err
+    assert rc == 4 and "autopilot gone" in err
     _stop(proc)
 
 
@@ -345,3 +350,27 @@ def test_bad_scenario_value_exits_2(tmp_path: Path) -> None:
         timeout=WAIT_S,
     )
     assert r.returncode == 2 and "surface.friction" in r.stderr
+
+
+def test_paced_run_keeps_sim_time_at_speed_times_wall_time(tmp_path: Path) -> None:
+    proc, port = _start(tmp_path, "--speed", "2", "--duration", "1")
+    px4 = FakePx4(port)
+    try:
+        s, _ = px4.next_sensor()
+        t = s.time_usec
+        w0 = time.monotonic()
+        try:
+            while True:
+                px4.answer(t)
+                s, _ = px4.next_sensor()
+                t = s.time_usec
+                w1 = time.monotonic()
+        except (EOFError, TimeoutError, ConnectionError):
+            pass
+        assert proc.wait(timeout=WAIT_S) == 0 and t == 1_000_000
+        # (1 s - 4 ms) of sim time at 2x real time cannot take less than 498 ms of wall time;
+        # unpaced this takes ~0.1 s. Only a lower bound: a loaded machine may be slower.
+        assert w1 - w0 >= (1.0 - 0.004) / 2.0 * 0.99
+    finally:
+        px4.close()
+        _stop(proc)
