@@ -16,7 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from firmware_interface.link import Link, mavlink2
+from firmware_interface.link import Link, LinkError, mavlink2
 from firmware_interface.signing import SigningConfig
 
 KEY = bytes(range(100, 132))
@@ -314,3 +314,15 @@ def test_nan_floats_survive_round_trip(pair: tuple[Link, Link]) -> None:
     (m,) = rx.feed(tx.encode(msg))
     assert m.param1 == 0.5
     assert all(math.isnan(v) for v in (m.param2, m.param3, m.param4, m.param5, m.param6))
+
+
+def test_bad_field_values_are_typed_errors(pair: tuple[Link, Link]) -> None:
+    tx, _ = pair
+    short = mavlink2.MAVLink_hil_actuator_controls_message(1, [0.0] * 3, 0, 0)
+    with pytest.raises(LinkError, match="HIL_ACTUATOR_CONTROLS: cannot pack"):
+        tx.encode(short)
+    overflow = tx.mav.heartbeat_encode(2, 12, 1, 0, 999)  # system_status is a uint8
+    with pytest.raises(LinkError, match="HEARTBEAT: cannot pack"):
+        tx.encode(overflow)
+    seq = tx.mav.seq
+    assert tx.encode(tx.mav.heartbeat_encode(2, 12, 1, 0, 4))[4] == seq  # no seq was used up
