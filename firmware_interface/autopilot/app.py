@@ -53,6 +53,11 @@ _MSG_NAMED_VALUE_FLOAT = 251
 _MSG_ODOMETRY = 331
 _ARMED_IDLE = 0.001  # motor command at armed idle, as seen from PX4 SITL (PROTOCOLS.md s. 1)
 _SENSOR_STALE_US = 500_000
+# fields_updated groups as plain ints (IntFlag operations cost microseconds per tick)
+_F_ACCEL = int(SensorFields.ACCEL)
+_F_GYRO = int(SensorFields.GYRO)
+_F_MAG = int(SensorFields.MAG)
+_F_BARO = int(SensorFields.ABS_PRESSURE)
 _ALIGN_MIN_S = 2.0  # initial fast alignment before arming is allowed
 _FAILSAFE_TILT_RAD = math.radians(25.0)  # gentle braking in the failsafe modes (< 30 deg)
 _RECORD_US = 20_000  # 50 Hz records
@@ -145,6 +150,7 @@ class Autopilot:
         self.err_pos_sq = 0.0
         self.err_n = 0
         self._last_record_us = -(1 << 62)
+        self._truth_frame: Frame | None = None
         self._last_counters_us = -(1 << 62)
         self.servers: list[OffboardServer] = []
         self.sim: SimConnection | None = None
@@ -276,7 +282,7 @@ class Autopilot:
         if mid == _MSG_HIL_GPS:
             self._on_gps(decode(f).fields)
         elif mid == _MSG_HIL_STATE_QUATERNION:
-            self._on_truth(decode(f).fields)
+            self._truth_frame = f  # decoded only when compared (50 Hz), not at its 200 Hz
         elif mid == _MSG_NAMED_VALUE_FLOAT:
             m = decode(f).fields
             if str(m["name"]) == "ARM_JOINT":
@@ -337,12 +343,12 @@ class Autopilot:
         self.last_sensor = s
         fu = s.fields_updated
         seen = self.sensor_seen_us
-        if fu & SensorFields.ACCEL:
+        if fu & _F_ACCEL:
             seen["accel"] = t
-        if fu & SensorFields.GYRO:
+        if fu & _F_GYRO:
             seen["gyro"] = t
         mag = None
-        if fu & SensorFields.MAG:
+        if fu & _F_MAG:
             seen["mag"] = t
             mag = s.mag_frd_gauss
         acc = s.acc_frd
@@ -360,7 +366,7 @@ class Autopilot:
         self.R = R
         pos = self.pos
         pos.predict(dt, R, acc)
-        if fu & SensorFields.ABS_PRESSURE:
+        if fu & _F_BARO:
             seen["baro"] = t
             pos.baro(t, s.abs_pressure_hpa)
         c = self.commander
@@ -478,7 +484,15 @@ class Autopilot:
     # ---- records -------------------------------------------------------------------------
 
     def _record(self, t: int) -> None:
+        if t - self._last_record_us < _RECORD_US:
+            return
+        self._last_record_us = t
+        tf = self._truth_frame
+        if tf is not None:
+            self._truth_frame = None
+            self._on_truth(decode(tf).fields)
         tq = self.truth_q
+        ang = e2 = 0.0
         if tq is not None:
             q = self.att.q
             d = abs(q[0] * tq[0] + q[1] * tq[1] + q[2] * tq[2] + q[3] * tq[3])
@@ -492,9 +506,8 @@ class Autopilot:
                 self.err_pos_sq += e2
                 self.err_n += 1
         tap = self.tap
-        if not tap.enabled or t - self._last_record_us < _RECORD_US:
+        if not tap.enabled:
             return
-        self._last_record_us = t
         c = self.commander
         pp = self.pos.pos
         tap.log(t, "autopilot/armed", 1 if c.armed else 0)

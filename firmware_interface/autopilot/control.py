@@ -32,16 +32,17 @@ _I_ZONE2 = 0.35**2
 
 def attitude_error(R: Rot9, R_d: Rot9) -> tuple[float, float, float]:
     """e_R = 1/2 vee(R_d^T R - R^T R_d) (Lee 2010, eq. 10)."""
-
-    # E = R_d^T R; then R^T R_d = E^T, so e_R = 1/2 (E32 - E23, E13 - E31, E21 - E12).
-    def e(i: int, j: int) -> float:
-        return R_d[i] * R[j] + R_d[3 + i] * R[3 + j] + R_d[6 + i] * R[6 + j]
-
-    return (
-        0.5 * (e(2, 1) - e(1, 2)),
-        0.5 * (e(0, 2) - e(2, 0)),
-        0.5 * (e(1, 0) - e(0, 1)),
-    )
+    # E = R_d^T R, E_ij = sum_k Rd_ki R_kj; R^T R_d = E^T, so
+    # e_R = 1/2 (E_21 - E_12, E_02 - E_20, E_10 - E_01) (0-based). Written out: hot path.
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = R_d
+    b0, b1, b2, b3, b4, b5, b6, b7, b8 = R
+    e21 = a2 * b1 + a5 * b4 + a8 * b7
+    e12 = a1 * b2 + a4 * b5 + a7 * b8
+    e02 = a0 * b2 + a3 * b5 + a6 * b8
+    e20 = a2 * b0 + a5 * b3 + a8 * b6
+    e10 = a1 * b0 + a4 * b3 + a7 * b6
+    e01 = a0 * b1 + a3 * b4 + a6 * b7
+    return (0.5 * (e21 - e12), 0.5 * (e02 - e20), 0.5 * (e10 - e01))
 
 
 def rot9_from_b3_yaw(b3: tuple[float, float, float], yaw: float) -> Rot9:
@@ -89,15 +90,18 @@ class AttitudeController:
         wdx = max(-rmax, min(rmax, omega_d[0]))
         wdy = max(-rmax, min(rmax, omega_d[1]))
         wdz = max(-rmax, min(rmax, omega_d[2]))
-        # R^T R_d W_d: the desired rate seen in the current body frame.
-        Ed = [
-            R[j] * R_d[k] + R[3 + j] * R_d[3 + k] + R[6 + j] * R_d[6 + k]
-            for j in range(3)
-            for k in range(3)
-        ]
-        ewx = omega[0] - (Ed[0] * wdx + Ed[1] * wdy + Ed[2] * wdz)
-        ewy = omega[1] - (Ed[3] * wdx + Ed[4] * wdy + Ed[5] * wdz)
-        ewz = omega[2] - (Ed[6] * wdx + Ed[7] * wdy + Ed[8] * wdz)
+        if wdx == 0.0 and wdy == 0.0 and wdz == 0.0:
+            ewx, ewy, ewz = omega
+        else:
+            # R^T R_d W_d: the desired rate seen in the current body frame.
+            Ed = [
+                R[j] * R_d[k] + R[3 + j] * R_d[3 + k] + R[6 + j] * R_d[6 + k]
+                for j in range(3)
+                for k in range(3)
+            ]
+            ewx = omega[0] - (Ed[0] * wdx + Ed[1] * wdy + Ed[2] * wdz)
+            ewy = omega[1] - (Ed[3] * wdx + Ed[4] * wdy + Ed[5] * wdz)
+            ewz = omega[2] - (Ed[6] * wdx + Ed[7] * wdy + Ed[8] * wdz)
         ia = self.integral
         # Integrate only near the target: a large transient would wind the integral up and
         # leave a slow overshoot; the integral is there for steady torques (arm, contact).

@@ -284,14 +284,17 @@ class PositionEstimator:
         v[1] += ay * dt
         v[2] += az * dt
 
-    def _correct_pos(self, i: int, meas: float, dt: float, k_pos: float) -> None:
+    def _correct_pos(
+        self, i: int, meas: float, dt: float, k_pos: float, vel_too: bool = True
+    ) -> None:
         e = meas - self.pos[i]
         if not self.have_pos:
             return
         self.pos[i] += min(1.0, k_pos * dt) * e
-        # Without a velocity measurement the position innovation also drives the velocity
-        # (second-order loop with the same bandwidth, critically damped).
-        self.vel[i] += min(1.0, 0.25 * k_pos * k_pos * dt) * e
+        if vel_too:
+            # Without a velocity measurement the position innovation also drives the velocity
+            # (second-order loop with the same bandwidth, critically damped).
+            self.vel[i] += min(1.0, 0.25 * k_pos * k_pos * dt) * e
 
     def _correct_vel(self, i: int, meas: float, dt: float) -> None:
         e = meas - self.vel[i]
@@ -322,8 +325,11 @@ class PositionEstimator:
                 self.vel = list(vel_ned)
             self.have_pos = True
             return
-        self._correct_pos(0, float(p[0]), dt, self.k_pos)
-        self._correct_pos(1, float(p[1]), dt, self.k_pos)
+        # GPS position noise (0.2 m) is four times its velocity's integrated over the loop's
+        # time constant: a quarter of the gain, and the velocity comes from GPS velocity.
+        k_gps = 0.25 * self.k_pos if vel_ned is not None else self.k_pos
+        self._correct_pos(0, float(p[0]), dt, k_gps, vel_ned is None)
+        self._correct_pos(1, float(p[1]), dt, k_gps, vel_ned is None)
         if vel_ned is not None:
             for i in range(3):
                 self._correct_vel(i, vel_ned[i], dt)

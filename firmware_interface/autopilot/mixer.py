@@ -70,10 +70,15 @@ class Mixer:
         """Motor commands [c_1..c_4] for collective u (normalized) and FRD moments (N m)."""
         tmin, tmax = self.t_rotor_min, self.t_rotor_max
         T = (0.0 if u < 0.0 else (1.0 if u > 1.0 else u)) * self.thrust_max_n
-        col, ax, ay, az = self._col, self._mx, self._my, self._mz
-        rp = [ax[i] * mx + ay[i] * my for i in range(4)]
-        yw = [az[i] * mz for i in range(4)]
-        base = [col[i] * T for i in range(4)]
+        ax, ay, az = self._mx, self._my, self._mz
+        rp = [
+            ax[0] * mx + ay[0] * my,
+            ax[1] * mx + ay[1] * my,
+            ax[2] * mx + ay[2] * my,
+            ax[3] * mx + ay[3] * my,
+        ]
+        yw = [az[0] * mz, az[1] * mz, az[2] * mz, az[3] * mz]
+        c0 = self._col[0] * T  # symmetric frames: every rotor carries T / 4 of the collective
         sat = False
         # 1) roll/pitch differential larger than the rotor range: scale it (keeps its direction).
         lo_rp, hi_rp = min(rp), max(rp)
@@ -83,20 +88,16 @@ class Mixer:
             rp = [r * s for r in rp]
             lo_rp, hi_rp = lo_rp * s, hi_rp * s
             sat = True
-        # 2) shift the collective so base + rp fits [tmin, tmax] (the shift is common to all).
-        c0 = base[0]  # symmetric frames: every rotor carries T / 4 of the collective
-        shift_lo = tmin - (c0 + lo_rp)
-        shift_hi = tmax - (c0 + hi_rp)
-        shift = 0.0
-        if shift_lo > 0.0:
-            shift = shift_lo
+        # 2) shift the collective so c0 + rp fits [tmin, tmax] (the shift is common to all).
+        if c0 + lo_rp < tmin:
+            c0 = tmin - lo_rp
             sat = True
-        elif shift_hi < 0.0:
-            shift = shift_hi
+        elif c0 + hi_rp > tmax:
+            c0 = tmax - hi_rp
             sat = True
-        out = [base[i] + shift + rp[i] for i in range(4)]
+        out = [c0 + rp[0], c0 + rp[1], c0 + rp[2], c0 + rp[3]]
         # 3) yaw: a further common shift if the full yaw then fits, else scale the yaw down.
-        tot = [out[i] + yw[i] for i in range(4)]
+        tot = [out[0] + yw[0], out[1] + yw[1], out[2] + yw[2], out[3] + yw[3]]
         lo, hi = min(tot), max(tot)
         if lo >= tmin and hi <= tmax:
             out = tot
@@ -117,7 +118,13 @@ class Mixer:
             sat = True
         self.saturated = sat
         self.thrusts = out
-        return [self.thrust_to_command(t) for t in out]
+        # Thrust curve inversion, inline: c = (sqrt(T_i / k_f) - omega_min) / range.
+        kf, om0, inv = self.k_f, self.omega_min, 1.0 / (self.omega_max - self.omega_min)
+        cmds = []
+        for t in out:
+            c = ((t / kf) ** 0.5 - om0) * inv if t > 0.0 else -om0 * inv
+            cmds.append(0.0 if c < 0.0 else (1.0 if c > 1.0 else c))
+        return cmds
 
     def wrench(self, commands: list[float]) -> tuple[float, float, float, float]:
         """(T, M_x, M_y, M_z) FRD produced by motor commands (for tests and telemetry)."""

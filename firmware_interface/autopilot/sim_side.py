@@ -13,7 +13,10 @@ Wall clock: only the connect retry loop reads it (allowed in link code, STYLE.md
 from __future__ import annotations
 
 import socket
+import struct
 import time
+
+from pymavlink.dialects.v20 import common as mav
 
 from firmware_interface.link import parse_url
 from firmware_interface.px4_sim import (
@@ -23,6 +26,7 @@ from firmware_interface.px4_sim import (
     Frame,
     FrameParser,
     MavlinkPacker,
+    crc16_mcrf4xx,
 )
 
 __all__ = ["SimClosedError", "SimConnectError", "SimConnection"]
@@ -41,6 +45,30 @@ class SimConnectError(ConnectionError):
 
 class SimClosedError(ConnectionError):
     """The plant closed the simulator connection."""
+
+
+_ACT = mav.MAVLink_hil_actuator_controls_message
+_ACT_STRUCT = struct.Struct(_ACT.unpacker.format)
+_ACT_LEN = _ACT_STRUCT.size
+_ACT_CRC_EXTRA = bytes((_ACT.crc_extra,))
+_HDR = struct.Struct("<BBBBBBHB")
+
+
+def pack_actuator_controls(
+    packer: MavlinkPacker, time_usec: int, controls: list[float], armed: bool
+) -> bytes:
+    """HIL_ACTUATOR_CONTROLS frame, the hot-path way: mode (the last wire byte) is never 0, so
+    MAVLink 2 trailing-zero truncation never applies and the header is fixed."""
+    mode = 1 | MODE_FLAG_SAFETY_ARMED if armed else 1
+    payload = _ACT_STRUCT.pack(time_usec, HIL_ACTUATOR_CONTROLS_LOCKSTEP, *controls, mode)
+    seq = packer.seq
+    packer.seq = (seq + 1) & 0xFF
+    body = (
+        _HDR.pack(_ACT_LEN, 0, 0, seq, packer.sysid, packer.compid, _ACT.id & 0xFFFF, _ACT.id >> 16)
+        + payload
+    )
+    crc = crc16_mcrf4xx(_ACT_CRC_EXTRA, crc16_mcrf4xx(body))
+    return b"\xfd" + body + crc.to_bytes(2, "little")
 
 
 class SimConnection:
@@ -100,6 +128,8 @@ class SimConnection:
                 data = self.sock.recv(1 << 16)
             except (BlockingIOError, InterruptedError):
                 break
+            except ConnectionResetError:
+                raise SimClosedError("the simulator closed the connection (reset)") from None
             except OSError as exc:
                 raise SimClosedError(f"simulator connection failed: {exc}") from None
             if not data:
@@ -116,12 +146,7 @@ class SimConnection:
         return frames
 
     def send_actuators(self, time_usec: int, controls: list[float], armed: bool) -> None:
-        mode = 1 | MODE_FLAG_SAFETY_ARMED if armed else 1
-        self._write(
-            self.packer.hil_actuator_controls(
-                time_usec, controls, mode, HIL_ACTUATOR_CONTROLS_LOCKSTEP
-            )
-        )
+        self._write(pack_actuator_controls(self.packer, time_usec, controls, armed))
         self.sent += 1
 
     def _write(self, data: bytes) -> None:

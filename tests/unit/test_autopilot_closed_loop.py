@@ -62,7 +62,9 @@ def test_arming_checks_then_offboard_climb_holds_attitude(rig: Rig) -> None:
     ap = rig.ap
     rig.run(0.5)
     ok, why = ap.cmd_arm(False)
-    assert (not ok and "calibration" in why) or "aligned" in why  # too early: sensors still settling
+    assert (
+        not ok and "calibration" in why
+    ) or "aligned" in why  # too early: sensors still settling
     rig.run(2.5)
     assert ap.arming_checks() == (True, "ok")
     assert ap.cmd_arm(False)[0]
@@ -118,3 +120,38 @@ def test_offboard_loss_failsafe(action: str) -> None:
         rig.run_until(lambda: not ap.commander.armed, 30.0)
         assert rig.pl.p[2] > -0.05  # on the ground
     assert rig.max_tilt_deg < 30.0, rig.max_tilt_deg
+
+
+def test_position_target_hold(rig: Rig) -> None:
+    """SET_POSITION_TARGET_LOCAL_NED: take off to 2 m and hold a point (PX4 type_mask)."""
+    ap = rig.ap
+    rig.run(3.0)
+    assert ap.cmd_arm(False)[0]
+    # position only: ignore velocity (8|16|32), acceleration (64|128|256), yaw rate (2048)
+    tm = 8 | 16 | 32 | 64 | 128 | 256 | 2048
+    sp = mav.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, mav.MAV_FRAME_LOCAL_NED, tm, 0.5, -0.3, -2.0, 0, 0, 0, 0, 0, 0, 0.0, 0.0
+    )
+    for _ in range(3):
+        ap.on_position_target(sp)
+        rig.run(0.2)
+    assert ap.cmd_set_mode(cmdr.OFFBOARD)[0]
+    for _ in range(60):
+        ap.on_position_target(sp)
+        rig.run(0.1)
+    # GPS-grade estimate (0.2 m noise filtered) and a PI velocity loop: within 0.3 m.
+    np.testing.assert_allclose(rig.pl.p, [0.5, -0.3, -2.0], atol=0.3)
+    assert np.linalg.norm(rig.pl.v) < 0.3
+
+
+def test_actuator_frame_matches_px4_sim_packer() -> None:
+    from firmware_interface.autopilot.sim_side import pack_actuator_controls
+    from firmware_interface.px4_sim import MavlinkPacker
+
+    a, b = MavlinkPacker(1, 1), MavlinkPacker(1, 1)
+    for armed, c in [(True, [0.5, 0.4, 0.3, 0.2, -0.7, *([0.0] * 11)]), (False, [0.0] * 16)]:
+        mode = 129 if armed else 1
+        # byte for byte, including the sequence number
+        assert pack_actuator_controls(a, 987654321, c, armed) == b.hil_actuator_controls(
+            987654321, c, mode, 1
+        )

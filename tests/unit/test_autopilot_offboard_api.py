@@ -7,6 +7,7 @@ HIGHRES_IMU last among a tick's messages, sim-time stamps.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 from typing import Any
 
@@ -115,7 +116,7 @@ def test_request_message_and_interval(bench: Bench) -> None:
     n = sum(1 for m in bench.got if m.get_type() == "HIGHRES_IMU")
     assert n >= 24  # one per tick (the first tick may have been scheduled before the change)
     stamps = [m.time_usec for m in bench.got if m.get_type() == "HIGHRES_IMU"]
-    assert all(b - a == 4000 for a, b in zip(stamps, stamps[1:], strict=False))  # sim time
+    assert all(b - a == 4000 for a, b in itertools.pairwise(stamps))  # sim time
     bench.send(cmd(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 105, -1))
     bench.wait_for(ack_of(mav.MAV_CMD_SET_MESSAGE_INTERVAL))
     bench.step(3)

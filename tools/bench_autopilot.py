@@ -1,0 +1,123 @@
+"""Per-tick cost of the simulated autopilot (issue 4: target < 60 us per 4 ms tick on average).
+
+Feeds synthetic HIL_SENSOR / HIL_GPS / HIL_STATE_QUATERNION bytes (recorded in advance from
+``firmware_interface.autopilot.synthetic.SyntheticPlant`` flying a hover, so the plant's cost is
+not measured) through the autopilot in-process: frame parsing, estimator, commander,
+controllers, mixer, HIL_ACTUATOR_CONTROLS packing and the offboard telemetry streams sent over
+a real loopback UDP link at PX4's default rates. Reports microseconds per tick.
+
+    .venv/bin/python tools/bench_autopilot.py [--seconds 20] [--profile]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+from pymavlink.dialects.v20 import common as mav
+
+from firmware_interface import frames
+from firmware_interface.autopilot import commander as cmdr
+from firmware_interface.autopilot.app import Autopilot
+from firmware_interface.autopilot.sim_side import pack_actuator_controls
+from firmware_interface.autopilot.synthetic import SyntheticPlant
+from firmware_interface.link import Link
+from firmware_interface.px4_sim import FrameParser, MavlinkPacker
+from firmware_interface.scenario import load_case
+
+
+class _NullSim:
+    """Stands in for the TCP connection: packs HIL_ACTUATOR_CONTROLS, writes nowhere."""
+
+    def __init__(self) -> None:
+        self.packer = MavlinkPacker(1, 1)
+        self.last = b""
+
+    def send_actuators(self, time_usec: int, controls: list[float], armed: bool) -> None:
+        self.last = pack_actuator_controls(self.packer, time_usec, controls, armed)
+
+
+def record_flight(seconds: float) -> tuple[list[list[bytes]], Autopilot]:
+    """Fly a hover with the autopilot in the loop and keep each tick's plant bytes."""
+    sc = load_case(3)
+    ap = Autopilot(sc)
+    pl = SyntheticPlant(sc, seed=2)
+    fp = FrameParser()
+    ticks: list[list[bytes]] = []
+    hover = ap.pos_ctl.hover_u
+    q = frames.rot_to_quat(frames.euler_to_rot(math.radians(3.0), 0.0, 0.0))
+    sp = mav.MAVLink_set_attitude_target_message(0, 1, 1, 7, list(q), 0, 0, 0, hover)
+    for k in range(round(seconds * 250)):
+        data = pl.frames()
+        ticks.append(data)
+        for f in fp.feed(b"".join(data)):
+            ap.handle_frame(f)
+        if k == 750:
+            ap.cmd_arm(False)
+        if k >= 750 and k % 5 == 0:
+            sp.thrust = hover * (1.1 if k < 1000 else 1.0)
+            ap.on_attitude_target(sp)
+        if k == 900:
+            ap.cmd_set_mode(cmdr.OFFBOARD)
+        pl.step(ap.controls)
+    return ticks, ap
+
+
+def bench(ticks: list[list[bytes]], profile: bool) -> None:
+    sc = load_case(3)
+    sink = Link("udpin:127.0.0.1:0")
+    ap = Autopilot(sc)
+    srv = ap.attach(Link(f"udpout:127.0.0.1:{sink.local_address[1]}", name="offboard"), "offboard")
+    ap.sim = _NullSim()  # type: ignore[assignment]
+    fp = FrameParser()
+    hover = ap.pos_ctl.hover_u
+    sp = mav.MAVLink_set_attitude_target_message(0, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, hover)
+    blobs = [b"".join(t) for t in ticks]
+    prof = None
+    if profile:
+        from pyinstrument import Profiler
+
+        prof = Profiler(interval=0.0002)
+        prof.start()
+    t_sink = 0.0
+    t0 = time.perf_counter()
+    for k, blob in enumerate(blobs):
+        for f in fp.feed(blob):
+            if ap.handle_frame(f):
+                ap._after_tick()
+        if k == 750:
+            ap.cmd_arm(False)
+        if k >= 750 and k % 5 == 0:
+            ap.on_attitude_target(sp)  # the companion's 50 Hz setpoint (decode not included)
+        if k == 900:
+            ap.cmd_set_mode(cmdr.OFFBOARD)
+        if k % 50 == 0:
+            srv.service()
+            t1 = time.perf_counter()
+            sink.poll(0.0)  # the receiver's cost is not the autopilot's
+            t_sink += time.perf_counter() - t1
+    dt = time.perf_counter() - t0 - t_sink
+    if prof is not None:
+        prof.stop()
+        print(prof.output_text(unicode=False, color=False, show_all=False))
+    n = len(blobs)
+    print(
+        f"autopilot: {n} ticks in {dt:.3f} s wall = {dt / n * 1e6:.1f} us/tick "
+        f"({n * 0.004 / dt:.0f}x real time for the autopilot alone); "
+        f"{srv.link.counters.sent} telemetry messages sent, armed={ap.commander.armed}, "
+        f"mode={ap.commander.mode.name}"
+    )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=20.0, help="sim seconds to feed")
+    ap.add_argument("--profile", action="store_true", help="pyinstrument profile of the loop")
+    args = ap.parse_args()
+    ticks, _ = record_flight(args.seconds)
+    bench(ticks, args.profile)
+
+
+if __name__ == "__main__":
+    main()
