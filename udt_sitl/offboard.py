@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
 
 from firmware_interface.dialects import Dialect, DialectError, get_dialect
 from firmware_interface.link import Dispatcher, HeartbeatMonitor, Link, LinkError
@@ -64,14 +65,16 @@ __all__ = ["OffboardNode", "build_parser", "main"]
 _FLIP = np.array([1.0, -1.0, -1.0])
 #: Heartbeat loss on sim time (MAVSDK's 3 s heartbeat timeout, PROTOCOLS.md sec. 2).
 HEARTBEAT_TIMEOUT_US = 3_000_000
-MSG_ID_HIGHRES_IMU = 105
 MSG_ID_ATTITUDE_QUATERNION = 31
 MSG_ID_LOCAL_POSITION_NED = 32
-MSG_ID_ACTUATOR_OUTPUT_STATUS = 375
 #: ATTITUDE, GLOBAL_POSITION_INT, ATTITUDE_TARGET, ODOMETRY (PX4 onboard defaults, unused here).
 UNUSED_STREAMS = (30, 33, 83, 331)
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_AUTOPILOT_INVALID = 8
+
+
+def _msg_id(name: str) -> int:
+    return int(getattr(mavlink2, f"MAVLINK_MSG_ID_{name}"))
 
 
 class OffboardNode:
@@ -160,9 +163,9 @@ class OffboardNode:
         msgs += [
             self.d.set_message_interval(MSG_ID_ATTITUDE_QUATERNION, hz),
             self.d.set_message_interval(MSG_ID_LOCAL_POSITION_NED, hz),
-            self.d.set_message_interval(MSG_ID_ACTUATOR_OUTPUT_STATUS, hz),
-            # HIGHRES_IMU last: the other streams of a tick then precede the step it triggers.
-            self.d.set_message_interval(MSG_ID_HIGHRES_IMU, hz),
+            self.d.set_message_interval(_msg_id(self.d.motor_message), hz),
+            # The IMU stream last: the other streams of a tick then precede the step it triggers.
+            self.d.set_message_interval(_msg_id(self.d.imu_message), hz),
         ]
         if self.autopilot == "ardupilot":
             msgs.insert(0, self.d.ardupilot_thrust_params())  # type: ignore[attr-defined]
@@ -197,7 +200,7 @@ class OffboardNode:
     # -- the control step --------------------------------------------------------------------
 
     def _on_imu(self, msg: Any) -> None:
-        t_us = int(msg.time_usec)
+        t_us = int(msg.time_usec) if hasattr(msg, "time_usec") else 1000 * int(msg.time_boot_ms)
         if t_us < self.t_us:
             return  # a stale or duplicated sample: one step per new IMU time
         self.imu_count += 1
@@ -205,9 +208,8 @@ class OffboardNode:
         if self._hb_pending:
             self.hb.feed(t_us)
             self._hb_pending = False
-        accel = np.array([msg.xacc, msg.yacc, msg.zacc])
-        gyro = np.array([msg.xgyro, msg.ygyro, msg.zgyro])
-        self.step(t_us, accel, gyro)
+        acc, gyr = self.d.imu(msg)
+        self.step(t_us, np.array(acc), np.array(gyr))
 
     def step(self, t_us: int, accel_frd: np.ndarray, gyro_frd: np.ndarray) -> None:
         q = np.asarray(self.q_ned_frd, dtype=float)

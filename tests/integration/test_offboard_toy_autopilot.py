@@ -217,7 +217,6 @@ def test_node_flies_toy_mission_in_lockstep(tmp_path: Path) -> None:
     assert all(b.count("DEBUG_VECT") == 2 for b in flying)
     summary = json.loads(summ.read_text())
     assert summary["final_phase"] == "DONE"
-    print(json.dumps(summary, indent=1))
     # Case 3's f_E^d = 1.6895 N held; the node's Kalman estimate in HOLD within 10 % (the toy's
     # motor report ignores its own thrust lag and the estimate runs on the body-mass model).
     assert abs(summary["hold_force_est_kalman_n"] - 1.6895) < 0.17
