@@ -508,10 +508,15 @@ class Mission:
             return
         if not tel.estimate_ok or not math.isfinite(tel.force_n):
             self._abort(tel, "wrench estimate diverged (non-finite or beyond any physical value)")
-        elif tel.force_n > self.m.force_limit_n:
+            return
+        # Sustained over-force only: an impact is resolved within one plant tick and shows as a
+        # single IMU sample (m v / 4 ms ~ 30 N at the approach speed).
+        self._over_limit = self._over_limit + 1 if tel.force_n > self.m.force_limit_n else 0
+        if self._over_limit >= FORCE_LIMIT_SAMPLES:
             self._abort(
                 tel,
-                f"estimated force {tel.force_n:.2f} N over the limit {self.m.force_limit_n:g} N",
+                f"estimated force {tel.force_n:.2f} N over the limit {self.m.force_limit_n:g} N "
+                f"for {FORCE_LIMIT_SAMPLES} samples",
             )
 
     def _free_flight_transitions(

@@ -275,3 +275,19 @@ def test_plan_geometry_tip_on_surface() -> None:
         s.mission.approach_standoff_m * plan.normal_w,
         atol=1e-12,
     )
+
+
+def test_single_impact_sample_does_not_abort() -> None:
+    # A rigid impact shows as one IMU sample of ~30 N (m v / one 4 ms plant tick): not an
+    # over-force. Three samples in a row are (test_force_over_limit_aborts).
+    s = load_case(3).override({"surface.friction": 0.0})
+    state = {"n": 0}
+
+    def spike(world: ToyWorld, tel: Telemetry, mission: Mission) -> None:
+        if mission.phase is Phase.APPROACH and state["n"] < 1:
+            tel.force_n = 30.0
+            state["n"] += 1
+
+    mission, _, _, _ = fly(s, hook=spike)
+    assert state["n"] == 1
+    assert mission.phase is Phase.DONE, mission.abort_reason
