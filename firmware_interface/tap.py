@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import IO, Any
 
 _FLUSH_US = 1_000_000
+_INF = float("inf")
 
 
 class Tap:
@@ -57,6 +58,40 @@ class Tap:
         self.count += 1
         if t_us - self._last_flush_us >= _FLUSH_US:
             self._last_flush_us = t_us
+            f.flush()
+
+    def log_many(self, t_us: int, items: Iterable[tuple[str, float | Sequence[float]]]) -> None:
+        """Several numeric records at one time, the same lines as ``log`` (hot loops).
+
+        Finite floats and ints are formatted with ``repr`` (what ``json.dumps`` writes for
+        them) instead of building a dict per record; anything else goes through ``log``.
+        Added for the plant's truth records (13 paths at 50 Hz).
+        """
+        f = self._f
+        if f is None:
+            return
+        t = int(t_us)
+        lines: list[str] = []
+        for path, value in items:
+            if isinstance(value, (int, float)) and not isinstance(value, bool):
+                if value == value and value not in (_INF, -_INF):
+                    lines.append(f'{{"t":{t},"p":"{path}","v":{value!r}}}\n')
+                    continue
+            elif isinstance(value, (list, tuple)) and all(
+                type(x) in (int, float) and x == x and x not in (_INF, -_INF) for x in value
+            ):
+                lines.append(f'{{"t":{t},"p":"{path}","v":[{",".join(map(repr, value))}]}}\n')
+                continue
+            if lines:
+                f.write("".join(lines))
+                self.count += len(lines)
+                lines = []
+            self.log(t, path, value)
+        if lines:
+            f.write("".join(lines))
+            self.count += len(lines)
+        if t - self._last_flush_us >= _FLUSH_US:
+            self._last_flush_us = t
             f.flush()
 
     def text(self, t_us: int, path: str, text: str, **extra: Any) -> None:

@@ -104,20 +104,24 @@ class TruthRecorder:
         if self._next_us <= t:
             self._next_us = t + self._period_us
         tr = plant.truth
-        log = self.tap.log
-        log(t, "plant/truth/pos_w", list(tr.pos_w))
-        log(t, "plant/truth/vel_w", list(tr.vel_w))
-        log(t, "plant/truth/acc_w", list(tr.acc_w))
-        log(t, "plant/truth/quat_w_b", list(tr.quat_w_b))
-        log(t, "plant/truth/omega_b", list(tr.omega_b))
-        log(t, "plant/truth/roll_rad", tr.roll_rad)
-        log(t, "plant/truth/joint_rad", tr.joint_rad)
-        log(t, "plant/truth/rotor_omega", list(tr.rotor_omega))
-        log(t, "plant/truth/thrust_n", tr.thrust_n)
-        log(t, "plant/truth/force_w", list(tr.force_w))
-        log(t, "plant/truth/force_e", list(tr.force_e))
-        log(t, "plant/truth/contact", tr.contact)
-        log(t, "plant/truth/contact_point_w", list(tr.contact_point_w))
+        self.tap.log_many(
+            t,
+            (
+                ("plant/truth/pos_w", tr.pos_w),
+                ("plant/truth/vel_w", tr.vel_w),
+                ("plant/truth/acc_w", tr.acc_w),
+                ("plant/truth/quat_w_b", tr.quat_w_b),
+                ("plant/truth/omega_b", tr.omega_b),
+                ("plant/truth/roll_rad", tr.roll_rad),
+                ("plant/truth/joint_rad", tr.joint_rad),
+                ("plant/truth/rotor_omega", tr.rotor_omega),
+                ("plant/truth/thrust_n", tr.thrust_n),
+                ("plant/truth/force_w", tr.force_w),
+                ("plant/truth/force_e", tr.force_e),
+                ("plant/truth/contact", tr.contact),
+                ("plant/truth/contact_point_w", tr.contact_point_w),
+            ),
+        )
 
 
 class StatusPrinter:
