@@ -42,6 +42,10 @@ from sim.sensors import SensorSuite
 
 __all__ = ["Plant", "PlantError", "Truth", "body_wrench_b"]
 
+#: below this sum of rotor speeds (rad/s) with every rotor commanded off, the rotors count as
+#: stopped (the exponential spin-down never reaches 0 exactly)
+_IDLE_OMEGA = 1e-3
+
 
 class PlantError(RuntimeError):
     """The physics engine could not be set up or stepped."""
@@ -157,6 +161,8 @@ class Plant:
         self._body = self.ids.body
         self._arm = self.ids.arm_joint
         self._surface = self.ids.surface
+        self._idle = False
+        self._set_idle(True)
         self._servo_target = math.nan
         self.set_servo(0.0)
         self._omega = [0.0, 0.0, 0.0, 0.0]
@@ -188,6 +194,7 @@ class Plant:
         )
         pb.resetBaseVelocity(self._body, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], physicsClientId=cid)
         pb.resetJointState(self._body, self._arm, float(joint_rad), 0.0, physicsClientId=cid)
+        self._wake()
         self._servo_target = math.nan
         self.set_servo(joint_rad / self._servo_range)
         if rotor_omega is not None:
@@ -261,6 +268,33 @@ class Plant:
                 maxVelocity=self._servo_rate,
                 physicsClientId=self._client,
             )
+            if self._idle:
+                self._wake()  # a sleeping body would not see its joint motor's new target
+
+    # ---- sleeping (the engine's deactivation) ----
+    def _set_idle(self, idle: bool) -> None:
+        """Allow PyBullet to put the vehicle to sleep only while every rotor is stopped.
+
+        A body at rest for the engine's sleep timeout (2 s) is frozen and costs almost nothing
+        to step (resting on the ground: ~4 us instead of ~25 us per physics step). Rotor forces
+        do not wake a sleeping body and could balance to rest (armed idle on the ground), so
+        sleeping is disabled, and the body woken, whenever a rotor spins or is commanded to.
+        """
+        self._idle = idle
+        state = (
+            pb.ACTIVATION_STATE_ENABLE_SLEEPING
+            if idle
+            else pb.ACTIVATION_STATE_WAKE_UP | pb.ACTIVATION_STATE_DISABLE_SLEEPING
+        )
+        pb.changeDynamics(self._body, -1, activationState=state, physicsClientId=self._client)
+
+    def _wake(self) -> None:
+        pb.changeDynamics(
+            self._body,
+            -1,
+            activationState=pb.ACTIVATION_STATE_WAKE_UP,
+            physicsClientId=self._client,
+        )
 
     # ---- stepping ----
     def step(self, motor_cmd: Sequence[float], servo_cmd: float) -> None:
@@ -284,6 +318,15 @@ class Plant:
         a_up, a_dn = self._a_up, self._a_down
         w0, w1, w2, w3 = self._omega
         t0, t1, t2, t3 = self._omega_target
+        idle = (
+            t0 == 0.0 and t1 == 0.0 and t2 == 0.0 and t3 == 0.0 and w0 + w1 + w2 + w3 < _IDLE_OMEGA
+        )
+        if idle != self._idle:
+            self._set_idle(idle)
+        if idle:
+            # stopped rotors: no rotor wrench (k_f * 1e-3^2 would be 1e-11 N), only drag
+            w0 = w1 = w2 = w3 = 0.0
+            self._omega = [0.0, 0.0, 0.0, 0.0]
         (x0, y0, _), (x1, y1, _), (x2, y2, _), (x3, y3, _) = self.rotor_pos_b
         s0, s1, s2, s3 = (-km if ccw else km for ccw in self.rotor_ccw)
         fx = fy = fzd = 0.0
@@ -295,6 +338,15 @@ class Plant:
             fx = c * (r[0] * vx + r[3] * vy + r[6] * vz)
             fy = c * (r[1] * vx + r[4] * vy + r[7] * vz)
             fzd = c * (r[2] * vx + r[5] * vy + r[8] * vz)
+        if idle:
+            for _ in range(n_steps):
+                if fx or fy or fzd:
+                    apply_force(body, -1, (fx, fy, fzd), origin, link_frame, cid)
+                step_sim(cid)
+            self.steps += n_steps
+            self.time_us = self.steps * self.dt_us
+            self._update_truth(n_steps)
+            return
         # physicsClientId passed positionally in this loop (cid is the client id): keyword
         # parsing costs ~0.4 us a call and this loop makes three calls per physics step
         for _ in range(n_steps):

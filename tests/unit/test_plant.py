@@ -184,3 +184,34 @@ def test_same_seed_same_sensors_and_reset_restarts() -> None:
     finally:
         a.close()
         b.close()
+
+
+def test_resting_vehicle_sleeps_and_wakes_on_motor_and_servo_commands(plant: Plant) -> None:
+    for _ in range(750):  # 3 s at rest, rotors off: past the engine's 2 s sleep timeout
+        plant.step([0.0] * 4, 0.0)
+    z_rest = plant.truth.pos_w[2]
+    # asleep: frozen exactly; the accelerometer still reads the ground reaction (-g in FRD)
+    plant.step([0.0] * 4, 0.0)
+    assert plant.truth.pos_w[2] == z_rest and plant.truth.vel_w == (0.0, 0.0, 0.0)
+    # 1e-5: the body settled with a ~1e-7 rad tilt, so g leaks ~1e-6 into x and y
+    np.testing.assert_allclose(plant.sensors.accel_frd, [0.0, 0.0, -G], atol=1e-5)
+    # a servo command moves the joint of a sleeping vehicle
+    for _ in range(100):
+        plant.step([0.0] * 4, 0.5)
+    assert plant.truth.joint_rad == pytest.approx(math.radians(45.0), abs=0.02)
+    for _ in range(750):
+        plant.step([0.0] * 4, 0.5)
+    # full thrust wakes it and it lifts off
+    for _ in range(50):
+        plant.step([1.0] * 4, 0.5)
+    assert plant.truth.pos_w[2] > z_rest + 0.05 and plant.truth.vel_w[2] > 0.5
+
+
+def test_armed_idle_thrust_below_weight_never_freezes_the_vehicle(plant: Plant) -> None:
+    # rotors spinning (PX4's armed idle) but too weak to lift: the body rests under rotor forces,
+    # which do not wake a sleeping body, so sleeping must stay off while rotors spin
+    for _ in range(750):
+        plant.step([0.3] * 4, 0.0)
+    for _ in range(50):
+        plant.step([1.0] * 4, 0.0)
+    assert plant.truth.vel_w[2] > 0.5
