@@ -68,13 +68,19 @@ def _status_times(proc: subprocess.Popen[str], timeout_s: float) -> list[float]:
 @pytest.mark.skipif(not os.environ.get("PX4_SITL_BIN"), reason="PX4_SITL_BIN not set")
 def test_px4_sitl_drives_the_plant_in_lockstep(tmp_path: Path) -> None:
     px4_bin = Path(os.environ["PX4_SITL_BIN"]).resolve()
-    build = px4_bin.parent.parent  # build/px4_sitl_default
+    etc = px4_bin.parent.parent / "etc"  # build/px4_sitl_default/etc
     plant, _port = _plant("px4", 4560, 20.0)  # PX4 instance 0 connects to 4560
-    env = dict(os.environ, PX4_SIM_MODEL="none_iris", PX4_SYS_AUTOSTART="10016")
+    env = dict(
+        os.environ,
+        PX4_SYS_AUTOSTART="10016",
+        PX4_SIM_MODEL="none_iris",
+        PX4_SIM_HOSTNAME="127.0.0.1",
+    )
     rootfs = tmp_path / "rootfs"
     rootfs.mkdir()
+    # the same invocation as udt_sitl.launcher: daemon mode, instance 0, a fresh working dir
     px4 = subprocess.Popen(
-        [str(px4_bin), "-d", str(build / "etc"), "-w", str(rootfs)],
+        [str(px4_bin), "-d", "-i", "0", "-w", str(rootfs), str(etc)],
         cwd=rootfs,
         env=env,
         stdout=subprocess.DEVNULL,
@@ -105,6 +111,8 @@ def test_ardupilot_sitl_drives_the_plant(tmp_path: Path) -> None:
             "--defaults",
             str(params),
             "-I0",
+            "--home",
+            "47.397742,8.545594,488.0,0",  # the scenario's home (world section)
         ],
         cwd=tmp_path,
         stdout=subprocess.DEVNULL,
