@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import traceback
 
 import numpy as np
 
@@ -141,6 +142,14 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_ERROR
     except KeyboardInterrupt:
         print("udt-sim: interrupted", file=sys.stderr, flush=True)
+        return EXIT_ERROR
+    except Exception as exc:  # a bug or an unstable simulation: say where, exit non-zero
+        traceback.print_exc()
+        print(
+            f"udt-sim: stopped: internal error at sim time {plant.time_us} us: {exc!r}",
+            file=sys.stderr,
+            flush=True,
+        )
         return EXIT_ERROR
     finally:
         if bridge is not None:
