@@ -142,12 +142,10 @@ class Plant:
         self._servo_range = math.radians(a.servo_range_deg)
         self._servo_rate = math.radians(a.servo_rate_max_dps)
         self._g = scenario.world.gravity_m_s2
-        self._rng = rng
-        self._gui = gui
         self._client = pb.connect(pb.GUI if gui else pb.DIRECT)
         if self._client < 0:
             raise PlantError("could not connect to a PyBullet physics server")
-        sensor_rng, self._spare_rng = rng.spawn(2)
+        (sensor_rng,) = rng.spawn(1)  # the sensors' own stream: the caller's rng is left alone
         self.sensors = SensorSuite(scenario, sensor_rng)
         self.truth = Truth()
         self.ids: WorldIds
