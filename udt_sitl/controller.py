@@ -122,10 +122,23 @@ def thrust_interaction(t1_n: float, u_f_n: float, cos_tilt: float) -> float:
     return t1_n + u_f_n / cos_tilt
 
 
+#: Time constant of the first-order filter on d/dt f_est (s). Without it the derivative term
+#: acts on one-sample differences: with a rigid contact the force follows the thrust within a
+#: control period, so K_df / dt (= 1 at K_df = 0.02 s, 50 Hz) times df/dT (= cos alpha0, up to
+#: 0.9) puts a discrete loop pole outside the unit circle (a 0 <-> full-thrust limit cycle seen
+#: in closed loop for beta = -30 deg). With the filter the per-step derivative gain is
+#: K_df / (tau + dt) = 0.17.
+FORCE_D_FILTER_S = 0.1
+#: Bound of the whole force correction u_f (N): the feedforward T_1 carries the model's thrust,
+#: the force loop only trims it; a bouncing contact must not command zero or full thrust.
+FORCE_U_LIMIT_N = 3.0
+
+
 @dataclass(frozen=True)
 class ForcePidState:
     integral_term_n: float = 0.0  # K_if * int e_f dt, already clamped
     f_prev_n: float | None = None
+    dfdt_n_s: float = 0.0  # filtered d/dt f_est
 
 
 def force_pid_step(
@@ -137,18 +150,26 @@ def force_pid_step(
     k_d: float,
     k_i: float,
     i_limit_n: float,
+    d_filter_s: float = FORCE_D_FILTER_S,
+    u_limit_n: float = FORCE_U_LIMIT_N,
 ) -> tuple[float, ForcePidState]:
     """u_f = K_pf e_f + K_df (-d/dt f_est) + K_if int e_f, with the integral term clamped.
 
-    The derivative acts on the estimate, not the error (no kick when f_E^d steps); the first
-    step has no previous estimate and no derivative.
+    The derivative acts on the estimate, not the error (no kick when f_E^d steps), through a
+    first-order filter with time constant ``d_filter_s`` (0 = raw differences); the first step
+    has no previous estimate and no derivative. u_f is bounded by +-``u_limit_n``.
     """
     e = force_d_n - force_est_n
     integ = s.integral_term_n + k_i * e * dt_s
     integ = min(i_limit_n, max(-i_limit_n, integ))
-    dfdt = 0.0 if (s.f_prev_n is None or dt_s <= 0.0) else (force_est_n - s.f_prev_n) / dt_s
+    if s.f_prev_n is None or dt_s <= 0.0:
+        dfdt = 0.0
+    else:
+        raw = (force_est_n - s.f_prev_n) / dt_s
+        dfdt = s.dfdt_n_s + (dt_s / (d_filter_s + dt_s)) * (raw - s.dfdt_n_s)
     u = k_p * e - k_d * dfdt + integ
-    return u, ForcePidState(integ, force_est_n)
+    u = min(u_limit_n, max(-u_limit_n, u))
+    return u, ForcePidState(integ, force_est_n, dfdt)
 
 
 def interaction_switch(active: bool, force_est_n: float, threshold_n: float) -> bool:

@@ -26,7 +26,8 @@ Control per phase (``udt_sitl.controller``):
   from the position loop's value to the desired phi_d while the contact feedforward
   f_E^d cos(beta0) ramps in (T_1);
 * INTERACT and HOLD: roll phi_d held, T_int = T_1 + u_f / (e3 . R e3) with the force PID on the
-  estimate; x (out of the paper's plane) kept by the pitch loop.
+  estimate; pitch 0 (x, out of the paper's plane, is held by the contact: see
+  ``_pitch_in_contact``).
 
 Why the approach does not hold phi_d in free flight: at a fixed roll the thrust has a
 horizontal component T sin(phi) that only the surface can balance, so a vehicle holding phi_d
@@ -96,6 +97,7 @@ CONTACT_SAMPLES = 3  # consecutive estimates over the threshold (rejects a singl
 #: lasts 60 ms is a real over-force.
 FORCE_LIMIT_SAMPLES = 3
 CONTACT_LOST_US = 500_000  # below half the threshold this long in INTERACT / HOLD = lost
+SLIDE_LIMIT_M = 0.25  # INTERACT / HOLD: the body this far from where contact began = slid off
 SETTLE_US = 1_000_000  # INTERACT -> HOLD once the force error stayed small this long
 SETTLE_TIMEOUT_US = 8_000_000
 GOTO_TIMEOUT_US = 30_000_000
@@ -296,7 +298,7 @@ class Mission:
         self._zint = ZIntegrator(self.c.z_ki, Z_INTEGRATOR_LIMIT_N)
         self._pid = ForcePidState()
         self._z_contact = 0.0
-        self._x_contact = 0.0
+        self._p_contact = np.zeros(3)
         self._roll_start = 0.0
         self._last_roll = 0.0
         self._over = 0
@@ -379,18 +381,12 @@ class Mission:
         )
         return T, roll, pitch
 
-    def _pitch_hold_x(self, tel: Telemetry) -> float:
-        c = self.c
-        _, pitch = tilt_from_position(
-            np.array([self._x_contact - tel.pos_w[0], 0.0, 0.0]),
-            np.array([-tel.vel_w[0], 0.0, 0.0]),
-            np.zeros(3),
-            c.xy_kp,
-            c.xy_kd,
-            self.g,
-            self.tilt_max,
-        )
-        return pitch
+    def _pitch_in_contact(self, tel: Telemetry) -> float:
+        """Pitch 0 while in contact: no out-of-plane thrust, so the tip needs no friction along
+        x. A friction force there acts on a ~0.5 m lever about Z_B and yaws the vehicle far
+        beyond a quadrotor's small yaw authority (k_m / k_f = 0.016 m): seen in closed loop on
+        the vertical wall (case 5) as a slow yaw run-away with a position loop on x."""
+        return 0.0
 
     def _contact_thrust(self, tel: Telemetry, ff_fraction: float) -> float:
         c = self.c
@@ -554,7 +550,7 @@ class Mission:
             self._over = self._over + 1 if tel.force_n > thr else 0
             if self._over >= CONTACT_SAMPLES:
                 self._z_contact = float(tel.pos_w[2])
-                self._x_contact = float(self.plan.body_contact_w[0])
+                self._p_contact = tel.pos_w.copy()
                 self._roll_start = self._last_roll
                 self._pid = ForcePidState()
                 self.contact_t_us = t
@@ -611,7 +607,7 @@ class Mission:
         t = tel.t_us
         ph = self.phase
         c = self.c
-        pitch = self._pitch_hold_x(tel)
+        pitch = self._pitch_in_contact(tel)
         if ph is Phase.CONTACT:
             s = min(1.0, self._elapsed(t) / (ROLL_RAMP_S * 1e6))
             roll = self._roll_start + s * (self.plan.roll_rad - self._roll_start)
@@ -635,6 +631,14 @@ class Mission:
             c.force_i_limit_n,
         )
         T = thrust_interaction(self._contact_thrust(tel, 1.0), u_f, tilt_factor(tel.R_W_B))
+        # Slid off: the body left the place where contact began (the estimate alone can miss it:
+        # a vehicle held at phi_d off the surface accelerates at g tan(phi_d), and the arm's
+        # inertia m_E a then reads as a small force on the body-mass model).
+        d = tel.pos_w - self._p_contact
+        slide = math.sqrt(float(d @ d))
+        if slide > SLIDE_LIMIT_M:
+            self._abort(tel, f"slid {slide:.2f} m from the contact point in {ph.value}")
+            return T, roll, pitch, self.plan.force_n
         # Contact lost: the estimate stayed below half the switching threshold.
         if tel.force_n < 0.5 * c.contact_threshold_n:
             self._t_low = t if self._t_low is None else self._t_low

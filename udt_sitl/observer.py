@@ -74,6 +74,7 @@ _FLIP = np.array([1.0, -1.0, -1.0])  # NED <-> NWU, FRD <-> FLU (firmware_interf
 #: A force estimate beyond this (N) means the filter left any physical range (the vehicle's
 #: whole thrust is ~24 N): the mission aborts on it.
 DIVERGED_FORCE_N = 200.0
+DIVERGED_SAMPLES = 3
 
 
 class ObserverDivergedError(RuntimeError):
@@ -306,6 +307,7 @@ class _Inputs:
         self._cal_n = 0
         self._cal_end_us: int | None = None
         self.calibrated = False
+        self._over = 0
         self.last_t_us: int | None = None
 
     def convert(
@@ -380,8 +382,18 @@ class _Inputs:
             f -= R @ self.bias_f_b
             t = t - self.bias_t_b
         ff = float(f @ f)
-        if not (ff < DIVERGED_FORCE_N**2):  # also catches NaN
-            raise ObserverDivergedError(f"wrench estimate diverged at t = {t_us} us: force_w = {f}")
+        if not math.isfinite(ff):
+            raise ObserverDivergedError(
+                f"wrench estimate not finite at t = {t_us} us: force_w = {f}"
+            )
+        # Beyond any physical value for several samples in a row (a collision of the airframe
+        # itself resolves within one plant tick and shows as a single huge sample).
+        self._over = self._over + 1 if ff > DIVERGED_FORCE_N**2 else 0
+        if self._over >= DIVERGED_SAMPLES:
+            raise ObserverDivergedError(
+                f"wrench estimate beyond {DIVERGED_FORCE_N:g} N for {DIVERGED_SAMPLES} samples "
+                f"at t = {t_us} us: force_w = {f}"
+            )
         fb = R.T @ f
         # -(R_x(alpha)^T f_B): the force the tool exerts, in E.
         fe = np.array([-fb[0], -(ca * fb[1] + sa * fb[2]), -(-sa * fb[1] + ca * fb[2])])

@@ -86,14 +86,40 @@ def test_force_pid_hand_values_and_antiwindup() -> None:
     # e = 2 - 1.5 = 0.5: u = 0.5*0.5 + 1.5*0.5*0.02 = 0.265 (no derivative on the first step).
     u, s = force_pid_step(s, 2.0, 1.5, 0.02, 0.5, 0.02, 1.5, 2.0)
     assert_allclose(u, 0.25 + 0.015, rtol=1e-12)
-    # Estimate rises 0.1 N in 20 ms: derivative -0.02 * 5 = -0.1; e = 0.4, I = 0.015 + 0.012.
-    u, s = force_pid_step(s, 2.0, 1.6, 0.02, 0.5, 0.02, 1.5, 2.0)
+    # Estimate rises 0.1 N in 20 ms: raw derivative 5 N/s, filtered 5 * 0.02 / (0.1 + 0.02);
+    # e = 0.4, I = 0.015 + 0.012.
+    s1 = s
+    u, s = force_pid_step(s1, 2.0, 1.6, 0.02, 0.5, 0.02, 1.5, 2.0)
+    assert_allclose(u, 0.2 - 0.02 * 5.0 * 0.02 / 0.12 + 0.027, rtol=1e-12)
+    # Unfiltered (d_filter_s = 0): the paper's raw derivative -0.02 * 5 = -0.1.
+    u, _ = force_pid_step(s1, 2.0, 1.6, 0.02, 0.5, 0.02, 1.5, 2.0, d_filter_s=0.0)
     assert_allclose(u, 0.2 - 0.1 + 0.027, rtol=1e-12)
-    # A large lasting error saturates the integral term at the limit.
+    # A large lasting error saturates the integral term at its limit and u_f at its bound.
     for _ in range(1000):
         u, s = force_pid_step(s, 10.0, 0.0, 0.02, 0.5, 0.02, 1.5, 2.0)
     assert s.integral_term_n == 2.0
+    assert u == 3.0
+    u, _ = force_pid_step(s, 10.0, 0.0, 0.02, 0.5, 0.02, 1.5, 2.0, u_limit_n=100.0)
     assert_allclose(u, 5.0 + 2.0, rtol=1e-12)
+
+
+@pytest.mark.parametrize(("d_filter_s", "stable"), [(0.1, True), (0.0, False)])
+def test_force_loop_rigid_contact_stability(d_filter_s: float, stable: bool) -> None:
+    # A rigid contact: the force follows the thrust correction one control period later,
+    # f_{k+1} = f_0 + cos(alpha0) u_k (cos 25 deg ~ 0.9, case 1). The filtered derivative
+    # converges to f_E^d; the raw one-sample derivative (K_df / dt = 1) limit-cycles.
+    s = ForcePidState()
+    f, f0, fd = 1.0, 1.0, 1.537
+    hist = []
+    for _ in range(1000):  # 20 s: > 10 time constants of the integral action
+        u, s = force_pid_step(s, fd, f, 0.02, 0.5, 0.02, 1.5, 2.0, d_filter_s=d_filter_s)
+        f = f0 + math.cos(math.radians(25)) * u
+        hist.append(f)
+    late = np.array(hist[-50:])
+    if stable:
+        assert np.max(np.abs(late - fd)) < 1e-3
+    else:
+        assert np.max(np.abs(late - fd)) > 0.5
 
 
 def test_switch_latches() -> None:

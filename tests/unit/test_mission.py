@@ -291,3 +291,16 @@ def test_single_impact_sample_does_not_abort() -> None:
     mission, _, _, _ = fly(s, hook=spike)
     assert state["n"] == 1
     assert mission.phase is Phase.DONE, mission.abort_reason
+
+
+def test_slide_off_aborts() -> None:
+    # The body drifts 0.3 m along the surface while holding (telemetry offset): abort, retreat.
+    s = load_case(3).override({"surface.friction": 0.0})
+
+    def slide(world: ToyWorld, tel: Telemetry, mission: Mission) -> None:
+        if mission.phase is Phase.HOLD:
+            tel.pos_w = tel.pos_w + np.array([0.3, 0.0, 0.0])
+
+    mission, _, log, _ = fly(s, hook=slide)
+    assert mission.phase is Phase.ABORTED and "slid" in mission.abort_reason
+    assert phases(log)[-4:] == ["RETREAT", "LAND", "DISARM", "ABORTED"]
