@@ -18,7 +18,9 @@ are counted by the frame parser and never raise. Wall clock only through ``sim.p
 from __future__ import annotations
 
 import math
+import select
 import socket
+import struct
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -312,6 +314,7 @@ class Px4Bridge:
         self.counters = Px4Counters()
         self._server: socket.socket | None = None
         self._conn: socket.socket | None = None
+        self._rcvtimeo = False
         self._lockstep = False
         self._answered = False
         self._first_sent_us = -1
@@ -357,6 +360,14 @@ class Px4Bridge:
         except TimeoutError:
             raise BridgeError(f"no autopilot connected within {timeout_s} s") from None
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        conn.settimeout(None)  # blocking: no poll() before each send and recv
+        try:
+            sec = int(self.timeout_s)
+            usec = round((self.timeout_s - sec) * 1e6)
+            conn.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.pack("ll", sec, usec))
+            self._rcvtimeo = True
+        except OSError:  # no SO_RCVTIMEO with this layout here: fall back to select() waits
+            self._rcvtimeo = False
         self._conn = conn
 
     def close(self) -> None:
@@ -409,14 +420,22 @@ class Px4Bridge:
                 f"autopilot gone: the connection failed at sim time {self.plant.time_us} us: {exc}"
             ) from None
 
-    def _receive(self, timeout_s: float) -> bool:
-        """Read and dispatch what arrives within timeout_s; False if nothing came."""
+    def _receive(self, timeout_s: float | None) -> bool:
+        """Read and dispatch what arrives; False if nothing came.
+
+        ``timeout_s=None`` is the lockstep wait: a plain blocking recv bounded by the socket's
+        SO_RCVTIMEO (set in ``accept``), one syscall a tick where a Python socket timeout would
+        add a poll() before every recv and send. Otherwise wait up to timeout_s with select().
+        """
         conn = self._conn
         assert conn is not None
-        conn.settimeout(timeout_s if timeout_s > 0.0 else 0.0)
+        if timeout_s is not None:
+            ready, _, _ = select.select([conn], [], [], max(0.0, timeout_s))
+            if not ready:
+                return False
         try:
             data = conn.recv(1 << 16)
-        except (TimeoutError, BlockingIOError):
+        except (TimeoutError, BlockingIOError):  # SO_RCVTIMEO expired
             return False
         except OSError as exc:
             raise AutopilotGoneError(
@@ -445,14 +464,16 @@ class Px4Bridge:
 
     def _wait_answer(self) -> None:
         deadline = wall_s() + self.timeout_s
-        while not self._answered:
-            remaining = deadline - wall_s()
-            if remaining <= 0.0:
+        while True:
+            self._receive(None if self._rcvtimeo else max(0.0, deadline - wall_s()))
+            if self._answered:
+                return
+            # the wall clock is read only when a read ended without the answer (rare)
+            if wall_s() >= deadline:
                 raise LockstepTimeoutError(
                     f"lockstep timeout: no HIL_ACTUATOR_CONTROLS within run.lockstep_timeout_s = "
                     f"{self.timeout_s:g} s after HIL_SENSOR time_usec {self._last_sent_us}"
                 )
-            self._receive(remaining)
 
     # ---- handlers ----
     def _on_actuator_controls(self, fr: Frame) -> None:
