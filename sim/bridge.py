@@ -275,6 +275,17 @@ class Px4Encoder:
         )
 
 
+def _set_rcvtimeo(sock: socket.socket, timeout_s: float) -> bool:
+    """Bound a blocking socket's reads by SO_RCVTIMEO (struct timeval); False if unsupported."""
+    sec = int(timeout_s)
+    usec = max(1, round((timeout_s - sec) * 1e6)) if sec == 0 else round((timeout_s - sec) * 1e6)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.pack("ll", sec, usec))
+    except (OSError, struct.error):
+        return False
+    return True
+
+
 def _i16(x: float) -> int:
     return max(-32768, min(32767, round(x)))
 
@@ -361,13 +372,8 @@ class Px4Bridge:
             raise BridgeError(f"no autopilot connected within {timeout_s} s") from None
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         conn.settimeout(None)  # blocking: no poll() before each send and recv
-        try:
-            sec = int(self.timeout_s)
-            usec = round((self.timeout_s - sec) * 1e6)
-            conn.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.pack("ll", sec, usec))
-            self._rcvtimeo = True
-        except OSError:  # no SO_RCVTIMEO with this layout here: fall back to select() waits
-            self._rcvtimeo = False
+        # without SO_RCVTIMEO (another struct timeval layout) the waits fall back to select()
+        self._rcvtimeo = _set_rcvtimeo(conn, self.timeout_s)
         self._conn = conn
 
     def close(self) -> None:
@@ -584,12 +590,19 @@ class ArduPilotBridge:
         end_us = round(duration_s * 1e6)
         c = self.counters
         self.pacer.anchor(plant.time_us)
+        # blocking socket (no poll() before every recvfrom / sendto); ArduPilot sends nothing
+        # until a MAVLink client connects, so the first packet is waited for without a limit,
+        # then SO_RCVTIMEO bounds every wait (or a socket timeout where that option is missing)
+        sock.settimeout(None)
+        limited = False
         while plant.time_us < end_us:
-            # ArduPilot sends nothing until a MAVLink client connects: wait for the first packet
-            sock.settimeout(None if self._last_count is None else self.timeout_s)
+            if not limited and self._last_count is not None:
+                limited = True
+                if not _set_rcvtimeo(sock, self.timeout_s):
+                    sock.settimeout(self.timeout_s)
             try:
                 data, addr = sock.recvfrom(4096)
-            except TimeoutError:
+            except (TimeoutError, BlockingIOError):
                 raise LockstepTimeoutError(
                     f"lockstep timeout: no servo packet within run.lockstep_timeout_s = "
                     f"{self.timeout_s:g} s after frame {self._last_count}"
