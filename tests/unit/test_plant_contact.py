@@ -51,11 +51,20 @@ def test_held_pose_contact_force_matches_static_equilibrium(
     try:
         beta, phi = math.radians(beta_deg), math.radians(phi_deg)
         alpha = float(model.k_s(beta)) * (abs(beta) - abs(phi))
-        rows = []
+        rows, accel, thrust = [], [], []
         for k, tr in enumerate(_hold(plant, phi, alpha, 6.0)):
             if k >= 5 * 250:  # the last second, after the hold loops settled
                 rows.append((*tr.force_w, *tr.force_e, tr.roll_rad, tr.contact))
+                accel.append(plant.sensors.accel_frd)
+                thrust.append(tr.thrust_n)
         a = np.array(rows)
+        # The accelerometer includes the contact force (through the joint): held still it reads
+        # g, although the rotor thrust alone would give T_sum / m_t = G_t sin(beta0) /
+        # sin(alpha0) / m_t > g (8.4 to 9.1 N here, 10.4 to 12 m/s^2); 0.5 % for the hold loops'
+        # residual motion and the sensor noise averaged over 250 samples
+        g = sc.world.gravity_m_s2
+        assert float(np.linalg.norm(np.mean(accel, axis=0))) == pytest.approx(g, rel=0.005)
+        assert np.mean(thrust) / sc.mass_total_kg > 1.05 * g
         assert np.all(a[:, 7] >= 1)  # never lost contact while held
         f_w, f_e, roll = a[:, 0:3].mean(0), a[:, 3:6].mean(0), a[:, 6].mean()
         g_t = sc.mass_total_kg * sc.world.gravity_m_s2
