@@ -61,6 +61,7 @@ _F_BARO = int(SensorFields.ABS_PRESSURE)
 _ALIGN_MIN_S = 2.0  # initial fast alignment before arming is allowed
 _FAILSAFE_TILT_RAD = math.radians(25.0)  # gentle braking in the failsafe modes (< 30 deg)
 _RECORD_US = 20_000  # 50 Hz records
+_RENDEZVOUS_S = 60.0  # wall: a companion process start-up (imports, observers) on a busy machine
 _IGNORE_ROLL_RATE, _IGNORE_PITCH_RATE, _IGNORE_YAW_RATE = 1, 2, 4
 _USE_THRUST_BODY, _IGNORE_THRUST, _IGNORE_ATTITUDE = 32, 64, 128
 
@@ -243,7 +244,12 @@ class Autopilot:
             thr = -msg.thrust_body[2] if tm & _USE_THRUST_BODY else msg.thrust
             if math.isfinite(thr):
                 sp.thrust = max(0.0, min(1.0, float(thr)))
-        self.commander.on_setpoint(self.t_us)
+        t_sp = self.t_us
+        if self.lockstep_companion and 0 < msg.time_boot_ms * 1000 <= t_sp:
+            # In companion lockstep the stamp is our own sim time (docs/INTERFACES.md): use it,
+            # so when a setpoint arrived relative to the racing sim does not matter.
+            t_sp = msg.time_boot_ms * 1000
+        self.commander.on_setpoint(t_sp)
         if msg.time_boot_ms > self.companion_stamp_ms:
             self.companion_stamp_ms = msg.time_boot_ms
         if self.lockstep_companion and not self.companion_active:
@@ -356,6 +362,11 @@ class Autopilot:
         if not cal.done and not self.commander.armed and cal.add(t, acc, s.gyro_frd):
             self.att.bias = list(cal.gyro_bias)
             self.att.initialized = False  # re-align from the calibrated accelerometer
+        elif cal.done and cal.enabled and not self.commander.armed and self.commander.landed:
+            g = s.gyro_frd
+            b = self.att.bias
+            if abs(g[0] - b[0]) + abs(g[1] - b[1]) + abs(g[2] - b[2]) < 0.02:  # at rest
+                cal.track(acc, dt)
         off = cal.acc_offset
         acc = (acc[0] - off[0], acc[1] - off[1], acc[2] - off[2])
         self.acc_frd = acc
@@ -574,6 +585,44 @@ class Autopilot:
         relay.clear()
         if imu_sent and self.lockstep_companion and self.companion_active:
             self._wait_companion(self.t_ms)
+
+    def rendezvous(self) -> bool:
+        """Full lockstep from sim time 0: meet the companion before connecting to the plant.
+
+        The plant starts its clock when the autopilot connects, the companion process usually
+        finishes starting later; if the sim ran on before the companion joined, the run would
+        depend on process start-up times. So (with --lockstep-companion) the autopilot first
+        sends HEARTBEAT and a HIGHRES_IMU stamped 0 (the vehicle at rest on the ground, as the
+        plant starts it) every 0.5 s of wall clock until the companion answers with its first
+        SET_ATTITUDE_TARGET, then connects. Returns False when no companion came.
+        """
+        srv = self.servers[0]
+        w = self.sc.world
+        from pymavlink.dialects.v20 import common as mav
+
+        p_hpa = frames.isa_pressure_pa(w.home_alt_m) / 100.0
+        b = w.mag_field_ned_gauss
+        imu0 = mav.MAVLink_highres_imu_message(
+            0, 0.0, 0.0, -self.g, 0.0, 0.0, 0.0, b[0], b[1], b[2], p_hpa, 0.0, 0.0, 20.0, 0x1FFF, 0
+        )
+        deadline = time.monotonic() + _RENDEZVOUS_S
+        next_send = 0.0
+        while self.companion_stamp_ms < 0:
+            now = time.monotonic()
+            if now >= deadline:
+                print(
+                    f"udt-autopilot: no companion answered within {_RENDEZVOUS_S:.0f} s; "
+                    "starting without companion lockstep",
+                    file=self.out,
+                    flush=True,
+                )
+                return False
+            if now >= next_send:
+                srv.link.send_many([srv.heartbeat(), imu0])
+                next_send = now + 0.5
+            srv.service(min(0.1, deadline - now))
+        self.companion_active = True
+        return True
 
     def _wait_companion(self, stamp_ms: int) -> None:
         """Block until the companion's setpoint for stamp_ms arrived (companion lockstep)."""

@@ -64,6 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     pilot = Autopilot(sc, lockstep_companion=args.lockstep_companion, record_to=args.record_to)
     for link, name, is_gcs in links:
         pilot.attach(link, name, gcs=is_gcs)
+    if pilot.lockstep_companion:
+        pilot.rendezvous()
     sim = SimConnection(args.sim)
     try:
         sim.connect(args.connect_timeout)

@@ -418,3 +418,18 @@ class BootCalibration:
             self.gyro_bias = (mg[0], mg[1], mg[2])
         self.done = True
         return True
+
+    def track(self, acc: tuple[float, float, float], dt: float, tau_s: float = 2.0) -> None:
+        """Keep the level offsets current while disarmed on the ground: the accelerometer bias
+        random-walks (0.006 m/s^3/sqrt(Hz), PROTOCOLS.md section 1), and every 0.02 m/s^2 of
+        horizontal bias is 0.1 deg of tilt (and ~0.2 deg of magnetometer heading) error."""
+        fn = math.sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2])
+        if abs(fn - self.g) > 0.05 * self.g or -acc[2] < 0.98 * fn:
+            return
+        k = dt / tau_s
+        o = self.acc_offset
+        self.acc_offset = (
+            o[0] + k * (acc[0] - o[0]),
+            o[1] + k * (acc[1] - o[1]),
+            o[2] + k * (acc[2] + self.g - o[2]),
+        )

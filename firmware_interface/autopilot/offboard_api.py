@@ -138,7 +138,11 @@ class StreamTable:
         if interval_us == 0:
             interval_us = self.defaults_us.get(msgid, -1)
         self.interval_us[msgid] = interval_us if interval_us > 0 else -1
-        self.next_us[msgid] = t_us
+        # Phase-locked to sim time 0, not to when the request arrived (which races with the
+        # sim before the companion lockstep starts): the send ticks are a function of sim
+        # time only, so lockstep runs stay deterministic.
+        if interval_us > 0:
+            self.next_us[msgid] = -(-t_us // interval_us) * interval_us
         self._reorder()
 
     def due(self, t_us: int) -> list[int]:

@@ -53,7 +53,9 @@ class Companion:
         )
         self.q = (1.0, 0.0, 0.0, 0.0)
         self.thrust = 0.0
-        self.streaming = False
+        # Like the project's companion: a setpoint for every HIGHRES_IMU from the first one
+        # (zero thrust before take-off); the autopilot meets it before connecting the plant.
+        self.streaming = True
         self.sent = 0
         self.first_sp_us: int | None = None
         self.last_sp_us: int | None = None
