@@ -371,18 +371,24 @@ class MavlinkPacker:
         )
 
 
+_FIELD_CHARS: dict[int, dict[str, str]] = {}
+
+
 def _field_char(lay: _Layout, fname: str) -> str:
-    """The struct format character of one wire field (arrays: the element's)."""
-    fmt = lay.struct.format
-    chars: list[str] = []
-    i = 1  # skip '<'
-    while i < len(fmt):
-        j = i
-        while fmt[j].isdigit():
-            j += 1
-        chars.append(fmt[j])
-        i = j + 1
-    return chars[lay.wire_names.index(fname)]
+    """The struct format character of one wire field (arrays: the element's), cached."""
+    chars = _FIELD_CHARS.get(lay.msgid)
+    if chars is None:
+        fmt = lay.struct.format
+        seq: list[str] = []
+        i = 1  # skip '<'
+        while i < len(fmt):
+            j = i
+            while fmt[j].isdigit():
+                j += 1
+            seq.append(fmt[j])
+            i = j + 1
+        chars = _FIELD_CHARS[lay.msgid] = dict(zip(lay.wire_names, seq, strict=True))
+    return chars[fname]
 
 
 # ---- parsing ----------------------------------------------------------------------------
