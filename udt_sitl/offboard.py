@@ -65,6 +65,9 @@ __all__ = ["OffboardNode", "build_parser", "main"]
 _FLIP = np.array([1.0, -1.0, -1.0])
 #: Heartbeat loss on sim time (MAVSDK's 3 s heartbeat timeout, PROTOCOLS.md sec. 2).
 HEARTBEAT_TIMEOUT_US = 3_000_000
+#: Wall-clock gap without an IMU sample after which the last setpoint is re-sent (s); PX4
+#: needs > 2 Hz (PROTOCOLS.md sec. 2), this keeps 10 Hz.
+KEEPALIVE_S = 0.1
 MSG_ID_ATTITUDE_QUATERNION = 31
 MSG_ID_LOCAL_POSITION_NED = 32
 #: ATTITUDE, GLOBAL_POSITION_INT, ATTITUDE_TARGET, ODOMETRY (PX4 onboard defaults, unused here).
@@ -122,6 +125,8 @@ class OffboardNode:
         self.thrust_sp_n = 0.0
         self._last_hb_sent_us = -(10**12)
         self.acks: dict[int, int] = {}
+        self.last_setpoint: Any = None
+        self.keepalives = 0
         self.est: WrenchEstimate | None = None
         self.est_h: WrenchEstimate | None = None
         self.estimate_ok = True
@@ -268,7 +273,10 @@ class OffboardNode:
             m_ned = (R @ self.est.torque_b) * _FLIP
             out.append(self.d.debug_vect("F_EXT", t_us, f_ned))
             out.append(self.d.debug_vect("M_EXT", t_us, m_ned))
-        out.append(self.d.attitude_target(t_us // 1000, sp.q_ned_frd.tolist(), sp.thrust_norm))
+        self.last_setpoint = self.d.attitude_target(
+            t_us // 1000, sp.q_ned_frd.tolist(), sp.thrust_norm
+        )
+        out.append(self.last_setpoint)
         self._send_step(out)
         self.steps += 1
         self._record(t_us, sp)
@@ -348,6 +356,7 @@ class OffboardNode:
                 {"t_s": t * 1e-6, "phase": p, "why": w} for t, p, w in self.mission.transitions
             ],
             "steps": self.steps,
+            "keepalives": self.keepalives,
             "sim_time_s": self.t_us * 1e-6,
         }
 
@@ -463,12 +472,17 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _run(
     node: OffboardNode, link: Link, wait_timeout: float, silence_timeout: float, cost: list[float]
 ) -> int:
-    """The receive loop (wall clock only for the silence timeouts and the step-cost figure)."""
+    """The receive loop. Wall clock only here: the silence timeouts, the step-cost figure, and
+    the keep-alive (MAVSDK's habit): when no IMU sample arrived for KEEPALIVE_S, the last
+    setpoint is sent again, so PX4's offboard-loss timer (COM_OF_LOSS_T) never sees a gap while
+    the mission runs, even if the IMU stream stalls."""
     last_rx = time.monotonic()
+    last_step = last_rx
     got_any = False
     mission = node.mission
+    steps = node.steps
     while not mission.done:
-        msgs = link.poll(0.2)
+        msgs = link.poll(KEEPALIVE_S / 2)
         now = time.monotonic()
         if msgs:
             got_any = True
@@ -478,6 +492,14 @@ def _run(
             node.dispatcher.dispatch(msgs)
             if node.steps == n0 + 1:
                 cost.append(time.perf_counter() - t0)
+        if node.steps != steps:
+            steps = node.steps
+            last_step = now
+        elif now - last_step > KEEPALIVE_S and node.last_setpoint is not None:
+            link.send(node.last_setpoint)
+            node.keepalives += 1
+            last_step = now
+        if msgs:
             continue
         limit = silence_timeout if got_any else wait_timeout
         if now - last_rx > limit:

@@ -209,11 +209,14 @@ def test_node_flies_toy_mission_in_lockstep(tmp_path: Path) -> None:
         ap.link.close()
     assert proc.returncode == 0, err[-3000:]
     # One setpoint per IMU sample, stamped with that sample's milliseconds (lockstep contract).
-    sp = ap.setpoints
+    # (A keep-alive re-send of the last setpoint, after 0.1 s of wall-clock silence on a loaded
+    # machine, repeats a stamp; it never skips or reorders one.)
+    sp = [t for i, t in enumerate(ap.setpoints) if i == 0 or t != ap.setpoints[i - 1]]
     assert len(sp) > 500
     assert sp == list(range(sp[0], sp[0] + 20 * len(sp), 20))
     # DEBUG_VECT of a step precede its setpoint.
-    flying = [b for b in ap.between[100:]]
+    flying = [b for b in ap.between[100:] if b]
+    assert len(flying) > 400
     assert all(b.count("DEBUG_VECT") == 2 for b in flying)
     summary = json.loads(summ.read_text())
     assert summary["final_phase"] == "DONE"
