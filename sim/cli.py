@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         TruthRecorder,
     )
     from sim.pacing import Pacer
-    from sim.plant import Plant
+    from sim.plant import Plant, PlantError
 
     run = scenario.run
     pacer = Pacer(None if args.lockstep else run.speed)
@@ -89,6 +89,9 @@ def main(argv: list[str] | None = None) -> int:
     except ScenarioError as exc:
         print(f"udt-sim: {exc}", file=sys.stderr, flush=True)
         return EXIT_USAGE
+    except PlantError as exc:  # e.g. --gui without a display
+        print(f"udt-sim: {exc}", file=sys.stderr, flush=True)
+        return EXIT_ERROR
     tap = Tap(args.record_to, source="plant")
     hooks: list = [StatusPrinter(pacer)]
     if tap.enabled:
