@@ -258,7 +258,7 @@ class Px4Encoder:
     def _state_quaternion(self, t: int) -> bytes:
         tr = self.plant.truth
         p, v = tr.pos_w, tr.vel_w
-        lat, lon, alt = frames.ned_to_geodetic((p[0], -p[1], -p[2]), *self._home)
+        lat, lon, alt = ned_to_geodetic_fast(p[0], -p[1], -p[2], *self._home)
         q = tr.quat_w_b
         om = tr.omega_b
         sf = tr.specific_force_b
@@ -273,6 +273,21 @@ class Px4Encoder:
             (_i16(v[0] * 100.0), _i16(-v[1] * 100.0), _i16(-v[2] * 100.0)),
             (_i16(sf[0] * mg), _i16(-sf[1] * mg), _i16(-sf[2] * mg)),
         )
+
+
+def ned_to_geodetic_fast(
+    n: float, e: float, d: float, lat0_deg: float, lon0_deg: float, alt0_m: float
+) -> tuple[float, float, float]:
+    """``frames.ned_to_geodetic`` in plain floats (the same formulas, no numpy), for 200 Hz."""
+    lat0, lon0 = math.radians(lat0_deg), math.radians(lon0_deg)
+    x, y = n / frames.EARTH_RADIUS_M, e / frames.EARTH_RADIUS_M
+    c = math.sqrt(x * x + y * y)
+    if c == 0.0:
+        return lat0_deg, lon0_deg, alt0_m - d
+    sin_c, cos_c = math.sin(c), math.cos(c)
+    lat = math.asin(cos_c * math.sin(lat0) + x * sin_c * math.cos(lat0) / c)
+    lon = lon0 + math.atan2(y * sin_c, c * math.cos(lat0) * cos_c - x * math.sin(lat0) * sin_c)
+    return math.degrees(lat), math.degrees(lon), alt0_m - d
 
 
 def _set_rcvtimeo(sock: socket.socket, timeout_s: float) -> bool:

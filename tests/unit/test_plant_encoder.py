@@ -54,3 +54,16 @@ def test_tick_contents_over_one_second_with_mocap() -> None:
             assert not [m for m in _decode(enc.tick()) if m.get_type() == "HIL_STATE_QUATERNION"]
     finally:
         plant.close()
+
+
+def test_fast_geodetic_matches_frames() -> None:
+    from firmware_interface import frames
+    from sim.bridge import ned_to_geodetic_fast
+
+    rng = np.random.default_rng(0)
+    for ned in [(0.0, 0.0, 0.0), *rng.uniform(-500.0, 500.0, (20, 3)).tolist()]:
+        ref = frames.ned_to_geodetic(ned, 47.397742, 8.545594, 488.0)
+        # the same formulas in floats instead of numpy: equal to rounding (1e-12 deg ~ 0.1 um)
+        np.testing.assert_allclose(
+            ned_to_geodetic_fast(*ned, 47.397742, 8.545594, 488.0), ref, atol=1e-12
+        )
