@@ -172,8 +172,8 @@ class OffboardNode:
             # The IMU stream last: the other streams of a tick then precede the step it triggers.
             self.d.set_message_interval(_msg_id(self.d.imu_message), hz),
         ]
-        if self.autopilot == "ardupilot":
-            msgs.insert(0, self.d.ardupilot_thrust_params())  # type: ignore[attr-defined]
+        # ArduPilot: GUID_OPTIONS = 8 (thrust as thrust) before GUIDED_NOGPS; nothing for PX4.
+        msgs[:0] = self.d.offboard_setup()
         self.link.send_many(msgs)
 
     def _on_attitude(self, msg: Any) -> None:

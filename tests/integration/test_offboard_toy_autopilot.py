@@ -49,8 +49,10 @@ def free_udp_port() -> int:
 
 
 class ToyAutopilot:
-    def __init__(self, scenario, port: int) -> None:
+    def __init__(self, scenario, port: int, flavour: str = "px4") -> None:
         self.s = scenario
+        self.flavour = flavour
+        self.params: dict[str, float] = {}
         self.link = Link(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
         self.m = scenario.mass_total_kg
         self.g = scenario.world.gravity_m_s2
@@ -122,13 +124,24 @@ class ToyAutopilot:
                 self.stamp_ms = max(self.stamp_ms, m.time_boot_ms)
             else:
                 self._pending.append(t)
+            if t == "PARAM_SET":
+                pid = m.param_id.decode() if isinstance(m.param_id, bytes) else m.param_id
+                self.params[pid.rstrip("\x00")] = m.param_value
             if t == "COMMAND_LONG":
-                if m.command == mav.MAV_CMD_DO_SET_MODE and int(m.param2) == 6:
+                # PX4 OFFBOARD is main mode 6; ArduPilot GUIDED_NOGPS is mode 20 (PROTOCOLS.md 2, 4).
+                want = 6 if self.flavour == "px4" else 20
+                if m.command == mav.MAV_CMD_DO_SET_MODE and int(m.param2) == want:
                     self.offboard = True
                 elif m.command == mav.MAV_CMD_COMPONENT_ARM_DISARM:
                     self.armed = m.param1 > 0.5 and self.offboard
                 elif m.command == mav.MAV_CMD_DO_SET_ACTUATOR:
                     self.alpha_cmd = math.radians(m.param1 * self.s.arm.servo_range_deg)
+                elif (
+                    m.command == mav.MAV_CMD_DO_SET_SERVO
+                    and int(m.param1) == self.s.arm.ardupilot_servo
+                ):
+                    v = (m.param2 - 1500.0) / 500.0
+                    self.alpha_cmd = math.radians(v * self.s.arm.servo_range_deg)
                 self.acks += 1
                 self.link.send(mav.MAVLink_command_ack_message(m.command, 0, 0, 0, 1, 191))
 
@@ -145,13 +158,22 @@ class ToyAutopilot:
         out = []
         if self.t_us % 1_000_000 == 0:
             base = 1 | (128 if self.armed else 0)
-            out.append(
-                mav.MAVLink_heartbeat_message(2, 12, base, OFFBOARD if self.offboard else 0, 4, 3)
-            )
+            if self.flavour == "px4":
+                hb = mav.MAVLink_heartbeat_message(
+                    2, 12, base, OFFBOARD if self.offboard else 0, 4, 3
+                )
+            else:  # ArduCopter: autopilot 3, custom_mode the mode number (GUIDED_NOGPS 20)
+                hb = mav.MAVLink_heartbeat_message(2, 3, base, 20 if self.offboard else 0, 4, 3)
+            out.append(hb)
+        if self.flavour == "px4":
+            motors = mav.MAVLink_actuator_output_status_message(self.t_us, 15, [c] * 4 + [0.0] * 28)
+        else:  # ArduPilot reports PWM in SERVO_OUTPUT_RAW
+            pwm = [round(1000 + 1000 * c)] * 4 + [1500] * 4
+            motors = mav.MAVLink_servo_output_raw_message(self.t_us & 0xFFFFFFFF, 0, *pwm)
         out += [
             mav.MAVLink_attitude_quaternion_message(t_ms, *q, 0, 0, 0, [0.0] * 4),
             mav.MAVLink_local_position_ned_message(t_ms, *pos, *vel),
-            mav.MAVLink_actuator_output_status_message(self.t_us, 15, [c] * 4 + [0.0] * 28),
+            motors,
             mav.MAVLink_named_value_float_message(t_ms, b"ARM_JOINT", self.alpha),
             mav.MAVLink_highres_imu_message(
                 self.t_us, *a, 0, 0, 0, 0, 0, 0, 1013, 0, 0, 20, 0x1FFF, 0
@@ -181,7 +203,8 @@ class ToyAutopilot:
             self.physics()
 
 
-def test_node_flies_toy_mission_in_lockstep(tmp_path: Path) -> None:
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+def test_node_flies_toy_mission_in_lockstep(tmp_path: Path, flavour: str) -> None:
     s = load_case(3).override({"surface.friction": 0.0})
     scen = tmp_path / "s.toml"
     scen.write_text('base = "case3"\n[surface]\nfriction = 0.0\n')
@@ -190,7 +213,7 @@ def test_node_flies_toy_mission_in_lockstep(tmp_path: Path) -> None:
     argv = [sys.executable, "-m", "udt_sitl.offboard", "--connect", f"udpin:127.0.0.1:{port}"]
     argv += [
         "--autopilot",
-        "px4",
+        flavour,
         "--scenario",
         str(scen),
         "--record-to",
@@ -199,7 +222,7 @@ def test_node_flies_toy_mission_in_lockstep(tmp_path: Path) -> None:
         str(summ),
     ]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    ap = ToyAutopilot(s, port)
+    ap = ToyAutopilot(s, port, flavour)
     try:
         ap.run(proc)
         _out, err = proc.communicate(timeout=30)
@@ -220,6 +243,9 @@ def test_node_flies_toy_mission_in_lockstep(tmp_path: Path) -> None:
     assert all(b.count("DEBUG_VECT") == 2 for b in flying)
     summary = json.loads(summ.read_text())
     assert summary["final_phase"] == "DONE"
+    if flavour == "ardupilot":
+        # GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET.thrust is thrust (PROTOCOLS.md sec. 4).
+        assert ap.params.get("GUID_OPTIONS") == 8.0
     # Case 3's f_E^d = 1.6895 N held; the node's Kalman estimate in HOLD within 10 % (the toy's
     # motor report ignores its own thrust lag and the estimate runs on the body-mass model).
     assert abs(summary["hold_force_est_kalman_n"] - 1.6895) < 0.17
