@@ -176,7 +176,9 @@ def test_closed_loop_observer_accuracy(name: str, tmp_path: Path) -> None:
     assert err["phases"][-1] == "DONE"
     summary = json.loads((tmp_path / "companion.json").read_text())
     assert summary["final_phase"] == "DONE"
-    print(f"\nnode step wall {summary.get('step_cost_us')}, CPU/step {summary.get('cpu_per_step_us')} us")
+    print(
+        f"\nnode step wall {summary.get('step_cost_us')}, CPU/step {summary.get('cpu_per_step_us')} us"
+    )
     print(f"\n{name}: observer vs plant truth (steady state = last 2 s of HOLD)")
     print(f"{'observer':>8} {'ss est N':>9} {'ss true N':>9} {'ss err N':>9} {'rms N':>7}")
     for kind in ("kalman", "hybrid"):
