@@ -14,6 +14,10 @@ SET_ATTITUDE_TARGET stamped time_boot_ms = HIGHRES_IMU.time_usec // 1000 (compan
 The setpoint stream therefore never stops while telemetry flows; the autopilot's own offboard
 loss failsafe covers a companion that dies.
 
+DEBUG_VECT "F_EXT" is the estimated contact force ON the vehicle (the surface pushing the tool),
+world NED, N, with the arm's gravity D and the hover bias removed; "M_EXT" the matching torque
+about the body CoG, world NED, N m. Both from the Kalman observer.
+
 Exit status: 0 iff the mission reached DONE; 2 with one line on stderr when the scenario or the
 requested pose is refused before anything flies; 1 otherwise (aborted, link silent).
 
