@@ -4,8 +4,12 @@ Attitude: a nonlinear complementary filter on SO(3) (Mahony, Hamel, Pflimlin 200
 integrated, the accelerometer's gravity direction corrects roll and pitch and the magnetometer
 corrects yaw only, with a gyro-bias integral. The accelerometer measures specific force, which
 equals -g only when the vehicle does not accelerate; in static contact the contact force is
-part of the balance and the reading is still -g, but while accelerating it is not, so the tilt
-correction is gated on | |a| - g | and on the rotation rate.
+part of the balance and the reading is still -g, but while accelerating it is not. So in flight
+the tilt reference is GPS-aided (as ArduPilot's DCM does): the accelerometer rotated to NED and
+integrated over a 1 s window must equal the GPS velocity change minus gravity, and the mismatch
+is the tilt error; before arming (at rest) and without GPS the gravity direction is used, gated
+on | |a| - g | and on the rotation rate. The accelerometer's level offsets and the gyro bias
+come from the boot calibration at rest (``BootCalibration``).
 
 Position / velocity: per NED axis a third-order complementary filter (position, velocity,
 accelerometer bias) driven by the accelerometer rotated to NED (specific force + gravity, which

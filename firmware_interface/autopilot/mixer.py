@@ -9,7 +9,7 @@ c (omega_max - omega_min), T_i = k_f omega^2.
 
 Saturation priority (PX4's multicopter mixer without airmode on yaw): roll and pitch first;
 the collective is shifted (down at the top, up at the bottom) so the roll/pitch differential
-fits; yaw is served by a further collective shift if that fits, else scaled down.
+fits; yaw gets what is left (scaled down), never a collective shift.
 """
 
 from __future__ import annotations
@@ -96,15 +96,12 @@ class Mixer:
             c0 = tmax - hi_rp
             sat = True
         out = [c0 + rp[0], c0 + rp[1], c0 + rp[2], c0 + rp[3]]
-        # 3) yaw: a further common shift if the full yaw then fits, else scale the yaw down.
+        # 3) yaw: applied in full if it fits, else scaled down; it never moves the collective
+        # (in contact a collective change is a change of the pushing force).
         tot = [out[0] + yw[0], out[1] + yw[1], out[2] + yw[2], out[3] + yw[3]]
         lo, hi = min(tot), max(tot)
         if lo >= tmin and hi <= tmax:
             out = tot
-        elif hi - lo <= tmax - tmin:
-            d = tmin - lo if lo < tmin else tmax - hi
-            out = [t + d for t in tot]
-            sat = True
         else:
             s = 1.0
             for i in range(4):
