@@ -48,7 +48,9 @@ def plant_alone(case: int, ticks: int) -> dict[str, Any]:
     return {"ticks": ticks, "wall_s": wall, "rtf": sim_s / wall, "us_per_tick": 1e6 * wall / ticks}
 
 
-def stack(case: int, duration: float | None, record: bool, out: Path) -> dict[str, Any]:
+def stack(
+    case: int, duration: float | None, record: bool, out: Path, pin: bool | None = None
+) -> dict[str, Any]:
     import psutil
 
     from udt_sitl.launcher import Stack, apply_overrides, run
@@ -70,7 +72,7 @@ def stack(case: int, duration: float | None, record: bool, out: Path) -> dict[st
             except psutil.Error:
                 pass
 
-    res = run(s, out, record=record, during=sample)
+    res = run(s, out, record=record, during=sample, pin=pin)
     sm = res.summary
     sim_s = sm["sim_time_s"]
     return {
@@ -93,8 +95,11 @@ def main() -> int:
     p.add_argument("--no-record", action="store_true")
     p.add_argument("--out", default="runs/bench")
     p.add_argument("--json", action="store_true")
+    p.add_argument(
+        "--no-pin", action="store_true", help="do not pin the three programs to one core"
+    )
     a = p.parse_args()
-    st = stack(a.case, a.duration, not a.no_record, Path(a.out))
+    st = stack(a.case, a.duration, not a.no_record, Path(a.out), pin=False if a.no_pin else None)
     pl = plant_alone(a.case, max(st["ticks"], 2500))
     result = {
         "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0]},

@@ -157,6 +157,7 @@ class Stack:
         echo: Callable[[str], None] | None = None,
         offboard_via: Callable[[int], int] | None = None,
         extra_env: dict[str, str] | None = None,
+        pin: bool | None = None,
     ) -> None:
         if autopilot not in ("sim", "px4", "ardupilot"):
             raise LaunchError(f"unsupported autopilot {autopilot!r}: sim, px4 or ardupilot")
@@ -170,12 +171,21 @@ class Stack:
         self.offboard_via = offboard_via
         self.env = {**os.environ, "PYTHONUNBUFFERED": "1", **(extra_env or {})}
         self.programs: dict[str, Program] = {}
+        # In full lockstep only one of the three programs runs at a time: on one shared core a
+        # hand-over is a context switch, not a cross-core wake-up (about 17 us against 28 us
+        # for a loopback TCP round trip here). The launcher and its recorder keep the others.
+        self.pin_cpu: int | None = None
+        cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        if (pin if pin is not None else not realtime) and len(cpus) > 1:
+            self.pin_cpu = cpus[-1]
         self.events: queue.Queue[tuple[str, str]] = queue.Queue()
         self.files = {
             "plant": self.out / "plant.jsonl",
             "autopilot": self.out / "autopilot.jsonl",
             "companion": self.out / "companion.jsonl",
         }
+        for f in (*self.files.values(), self.out / "summary.json", self.out / "companion.json"):
+            f.unlink(missing_ok=True)  # a reused folder must not feed the last run's records
         self.scenario_file = self.out / "scenario.toml"
         self.scenario_file.write_text(scenario_toml(scenario))
         self.sim_port = 0
@@ -207,6 +217,9 @@ class Stack:
             start_new_session=True,
         )
         self.programs[name] = prog
+        if self.pin_cpu is not None:
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(prog.proc.pid, {self.pin_cpu})
         threading.Thread(target=self._reader, args=(prog,), daemon=True).start()
         return prog
 
@@ -456,6 +469,7 @@ def run(
     during: Callable[[Stack], None] | None = None,
     offboard_via: Callable[[int], int] | None = None,
     until: str = "mission",
+    pin: bool | None = None,
 ) -> RunResult:
     """One whole run; refuses an infeasible pose before anything starts (ModelError)."""
     pose = desired_pose(scenario)  # raises before flight
