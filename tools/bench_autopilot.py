@@ -20,7 +20,7 @@ from pymavlink.dialects.v20 import common as mav
 from firmware_interface import frames
 from firmware_interface.autopilot import commander as cmdr
 from firmware_interface.autopilot.app import Autopilot
-from firmware_interface.autopilot.sim_side import pack_actuator_controls
+from firmware_interface.autopilot.sim_side import SimConnection, pack_actuator_controls
 from firmware_interface.autopilot.synthetic import SyntheticPlant
 from firmware_interface.link import Link
 from firmware_interface.px4_sim import FrameParser, MavlinkPacker
@@ -70,7 +70,7 @@ def bench(ticks: list[list[bytes]], profile: bool) -> None:
     ap = Autopilot(sc)
     srv = ap.attach(Link(f"udpout:127.0.0.1:{sink.local_address[1]}", name="offboard"), "offboard")
     ap.sim = _NullSim()  # type: ignore[assignment]
-    fp = FrameParser()
+    split = SimConnection("tcp:127.0.0.1:1")._split  # the sim side's frame path, no socket
     hover = ap.pos_ctl.hover_u
     sp = mav.MAVLink_set_attitude_target_message(0, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, hover)
     blobs = [b"".join(t) for t in ticks]
@@ -83,7 +83,7 @@ def bench(ticks: list[list[bytes]], profile: bool) -> None:
     t_sink = 0.0
     t0 = time.perf_counter()
     for k, blob in enumerate(blobs):
-        for f in fp.feed(blob):
+        for f in split(blob):
             if ap.handle_frame(f):
                 ap._after_tick()
         if k == 750:

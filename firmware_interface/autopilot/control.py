@@ -87,9 +87,11 @@ class AttitudeController:
         eR = attitude_error(R, R_d)
         self.e_R = eR
         rmax = p.rate_max_rad_s
-        wdx = max(-rmax, min(rmax, omega_d[0]))
-        wdy = max(-rmax, min(rmax, omega_d[1]))
-        wdz = max(-rmax, min(rmax, omega_d[2]))
+        wdx, wdy, wdz = omega_d
+        if wdx != 0.0 or wdy != 0.0 or wdz != 0.0:
+            wdx = max(-rmax, min(rmax, wdx))
+            wdy = max(-rmax, min(rmax, wdy))
+            wdz = max(-rmax, min(rmax, wdz))
         if wdx == 0.0 and wdy == 0.0 and wdz == 0.0:
             ewx, ewy, ewz = omega
         else:
@@ -107,9 +109,10 @@ class AttitudeController:
         # leave a slow overshoot; the integral is there for steady torques (arm, contact).
         if integrate and eR[0] * eR[0] + eR[1] * eR[1] + eR[2] * eR[2] < _I_ZONE2:
             lim = p.att_i_limit
-            ia[0] = max(-lim, min(lim, ia[0] + eR[0] * dt))
-            ia[1] = max(-lim, min(lim, ia[1] + eR[1] * dt))
-            ia[2] = max(-lim, min(lim, ia[2] + eR[2] * dt))
+            i0, i1, i2 = ia[0] + eR[0] * dt, ia[1] + eR[1] * dt, ia[2] + eR[2] * dt
+            ia[0] = lim if i0 > lim else (-lim if i0 < -lim else i0)
+            ia[1] = lim if i1 > lim else (-lim if i1 < -lim else i1)
+            ia[2] = lim if i2 > lim else (-lim if i2 < -lim else i2)
         kr, kw, ki = p.k_r, p.k_w, p.k_i
         Jx, Jy, Jz = self.J
         wx, wy, wz = omega

@@ -180,9 +180,13 @@ class AttitudeEstimator:
                 ez -= herr * dz
         if ki > 0.0:
             b = self.bias
-            b[0] = min(_GYRO_BIAS_MAX, max(-_GYRO_BIAS_MAX, b[0] - ki * ex * dt))
-            b[1] = min(_GYRO_BIAS_MAX, max(-_GYRO_BIAS_MAX, b[1] - ki * ey * dt))
-            b[2] = min(_GYRO_BIAS_MAX, max(-_GYRO_BIAS_MAX, b[2] - ki * ez * dt))
+            kd = ki * dt
+            b0, b1, b2 = b[0] - kd * ex, b[1] - kd * ey, b[2] - kd * ez
+            # clamp written out: min/max builtins cost more than the arithmetic here
+            lim = _GYRO_BIAS_MAX
+            b[0] = lim if b0 > lim else (-lim if b0 < -lim else b0)
+            b[1] = lim if b1 > lim else (-lim if b1 < -lim else b1)
+            b[2] = lim if b2 > lim else (-lim if b2 < -lim else b2)
         self.omega_frd = (gx, gy, gz)
         wx = gx + kp * ex
         wy = gy + kp * ey

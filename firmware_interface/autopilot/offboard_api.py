@@ -229,7 +229,14 @@ class OffboardServer:
         b = self._builders
         for k in due:
             out.append(b[k]())
-        self.link.send_many(out)
+        # One datagram per tick with all its frames in order (PX4's mavlink module also packs
+        # a tick's messages into one UDP packet; every MAVLink parser reads all frames of a
+        # datagram), HIGHRES_IMU last. Saves a sendto per message.
+        link = self.link
+        enc = link.encode
+        data = b"".join([enc(m) for m in out])
+        link.counters.sent += len(out)
+        link.send_bytes(data)
         return bool(due) and due[-1] == M_HIGHRES_IMU
 
     def status_text(self, text: str, severity: int = mav.MAV_SEVERITY_INFO) -> None:

@@ -39,6 +39,21 @@ _MAV_MODE_FLAG_CUSTOM = 1
 _RETRY_S = 0.05
 
 
+# The plant's messages (PROTOCOLS.md section 1): msgid -> (CRC_EXTRA byte, full payload length)
+_FAST: dict[int, tuple[bytes, int]] = {
+    cls.id: (bytes((cls.crc_extra,)), struct.calcsize(cls.unpacker.format))
+    for cls in (
+        mav.MAVLink_hil_sensor_message,
+        mav.MAVLink_hil_gps_message,
+        mav.MAVLink_hil_state_quaternion_message,
+        mav.MAVLink_named_value_float_message,
+        mav.MAVLink_odometry_message,
+        mav.MAVLink_heartbeat_message,
+        mav.MAVLink_command_ack_message,
+    )
+}
+
+
 class SimConnectError(ConnectionError):
     """The plant's TCP server did not accept a connection in time."""
 
@@ -82,6 +97,7 @@ class SimConnection:
         self.url = url
         self.sock: socket.socket | None = None
         self.parser = FrameParser()
+        self._rest = b""
         self.packer = MavlinkPacker(sysid, compid)
         self.sent = 0
         self.received = 0
@@ -141,9 +157,51 @@ class SimConnection:
                 break
         if not chunks:
             return []
-        frames = self.parser.feed(b"".join(chunks) if len(chunks) > 1 else chunks[0])
+        frames = self._split(b"".join(chunks) if len(chunks) > 1 else chunks[0])
         self.received += len(frames)
         return frames
+
+    def _split(self, data: bytes) -> list[Frame]:
+        """Frames of the well-formed stream the plant sends, fast; anything unusual (garbage,
+        a bad CRC, an unknown or signed frame) goes to px4_sim.FrameParser, which resyncs and
+        counts it. An incomplete frame at the end waits for the next read."""
+        parser = self.parser
+        if getattr(parser, "_buf", b""):  # the parser holds part of a frame: it goes on
+            return parser.feed(data)
+        if self._rest:
+            data = self._rest + data
+            self._rest = b""
+        out: list[Frame] = []
+        i, n = 0, len(data)
+        fast = _FAST
+        while n - i >= 12:
+            if data[i] != 0xFD or data[i + 2] & 1:
+                break
+            plen = data[i + 1]
+            end = i + 10 + plen
+            if end + 2 > n:
+                self._rest = data[i:]
+                return out
+            msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+            info = fast.get(msgid)
+            if info is None:
+                break
+            extra, full = info
+            if crc16_mcrf4xx(extra, crc16_mcrf4xx(data[i + 1 : end])) != (
+                data[end] | (data[end + 1] << 8)
+            ):
+                break
+            payload = data[i + 10 : end]
+            if plen < full:
+                payload += bytes(full - plen)
+            out.append(Frame(msgid, data[i + 5], data[i + 6], payload))
+            i = end + 2
+        if i < n:
+            if n - i < 12 and data[i] == 0xFD:
+                self._rest = data[i:]
+            else:
+                out.extend(parser.feed(data[i:]))
+        return out
 
     def send_actuators(self, time_usec: int, controls: list[float], armed: bool) -> None:
         self._write(pack_actuator_controls(self.packer, time_usec, controls, armed))

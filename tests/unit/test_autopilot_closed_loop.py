@@ -155,3 +155,25 @@ def test_actuator_frame_matches_px4_sim_packer() -> None:
         assert pack_actuator_controls(a, 987654321, c, armed) == b.hil_actuator_controls(
             987654321, c, mode, 1
         )
+
+
+def test_sim_side_fast_split_matches_parser() -> None:
+    """The fast frame path gives the same frames as px4_sim.FrameParser, across split reads
+    and with garbage and a corrupted frame in between (those go to the parser and are counted)."""
+    from firmware_interface.autopilot.sim_side import SimConnection
+
+    pl = SyntheticPlant(load_case(3), seed=4)
+    stream = b""
+    for _ in range(60):
+        stream += b"".join(pl.frames())
+        pl.step([0.0] * 16)
+    bad = bytearray(b"".join(pl.frames()))
+    bad[20] ^= 0xFF  # CRC-corrupt the first frame of this tick
+    data = stream[:3000] + b"\x01\x02garbage\xfd" + bytes(bad) + stream[3000:]
+    want = FrameParser().feed(data)
+    conn = SimConnection("tcp:127.0.0.1:1")
+    got = []
+    for k in range(0, len(data), 97):  # arbitrary TCP segmentation
+        got += conn._split(data[k : k + 97])
+    assert got == want
+    assert conn.parser.bad_crc >= 1
