@@ -8,6 +8,7 @@ HIGHRES_IMU last among a tick's messages, sim-time stamps.
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -179,3 +180,57 @@ def test_arm_offboard_refused_then_accepted(bench: Bench) -> None:
         bench.step(10)
         hbs += [m for m in bench.got if m.get_type() == "HEARTBEAT"]
     assert hbs and hbs[-1].custom_mode == 6 << 16 and hbs[-1].base_mode & 128
+
+
+def test_command_int_and_set_actuator(bench: Bench) -> None:
+    # COMMAND_INT carries the same commands (x, y as integers): REQUEST_MESSAGE via COMMAND_INT.
+    bench.send(
+        mav.MAVLink_command_int_message(
+            1, 1, 0, mav.MAV_CMD_REQUEST_MESSAGE, 0, 0, 242, 0, 0, 0, 0, 0, 0
+        )
+    )
+    assert bench.wait_for(ack_of(mav.MAV_CMD_REQUEST_MESSAGE)).result == 0
+    bench.wait_for(lambda m: m.get_type() == "HOME_POSITION")
+    # DO_SET_ACTUATOR param 1 (arm.offboard_actuator_index = 1) drives the servo channel.
+    bench.send(
+        cmd(mav.MAV_CMD_DO_SET_ACTUATOR, -0.4, math.nan, math.nan, math.nan, math.nan, math.nan)
+    )
+    assert bench.wait_for(ack_of(mav.MAV_CMD_DO_SET_ACTUATOR)).result == 0
+    bench.step(2)
+    ch = bench.ap.sc.arm.channel
+    assert bench.ap.controls[ch] == pytest.approx(-0.4)
+    assert bench.ap.controls[:4] == [0.0] * 4  # disarmed: motors zero (PROTOCOLS.md s. 1)
+    # A command for another system is not ours: no ACK at all.
+    bench.send(
+        mav.MAVLink_command_long_message(
+            7, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+        )
+    )
+    bench.step(20)
+    assert not [m for m in bench.got if m.get_type() == "COMMAND_ACK"]
+
+
+def test_gcs_link_serves_its_own_rates() -> None:
+    sc = load_case(3)
+    gcs_peer = Link("udpin:127.0.0.1:0")
+    ap = Autopilot(sc)
+    off = Link("udpin:127.0.0.1:0")
+    ap.attach(Link(f"udpout:127.0.0.1:{off.local_address[1]}"), "offboard")
+    ap.attach(Link(f"udpout:127.0.0.1:{gcs_peer.local_address[1]}"), "gcs", gcs=True)
+    pl = SyntheticPlant(sc, seed=1)
+    fp = FrameParser()
+    got: dict[str, list[str]] = {"off": [], "gcs": []}
+    for _ in range(250):  # 1 s of sim time
+        for f in fp.feed(b"".join(pl.frames())):
+            if ap.handle_frame(f):
+                ap._after_tick()
+        pl.step(ap.controls)
+        got["off"] += [m.get_type() for m in off.poll(0.0)]
+        got["gcs"] += [m.get_type() for m in gcs_peer.poll(0.0)]
+    ap.close()
+    off.close()
+    gcs_peer.close()
+    # 1 s: ATTITUDE 100 Hz on the onboard link, 20 Hz on the GCS link; both send HEARTBEAT.
+    assert 95 <= got["off"].count("ATTITUDE") <= 101
+    assert 18 <= got["gcs"].count("ATTITUDE") <= 21
+    assert "HEARTBEAT" in got["gcs"] and "HIGHRES_IMU" not in got["gcs"]
