@@ -214,7 +214,9 @@ class OffboardNode:
             return  # a stale or duplicated sample: one step per new IMU time
         self.imu_count += 1
         self.t_us = t_us
-        if self._hb_pending:
+        # Any fresh IMU sample proves the link as well as a heartbeat does; on a lossy radio
+        # (10 % loss) three 1 Hz heartbeats in a row go missing every few minutes.
+        if self._hb_pending or self.hb.seen:
             self.hb.feed(t_us)
             self._hb_pending = False
         acc, gyr = self.d.imu(msg)
