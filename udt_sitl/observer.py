@@ -4,9 +4,8 @@ Two observers with the same inputs (the autopilot's telemetry on the wire: HIGHR
 force and gyro in FRD, LOCAL_POSITION_NED velocity, ATTITUDE_QUATERNION q_NED_FRD, the motor
 commands of ACTUATOR_OUTPUT_STATUS or the commanded collective thrust, and the joint angle):
 
-* ``KalmanWrenchObserver`` -- this project's Kalman form, a linear Kalman filter with
-  filterpy's ``KalmanFilter`` arithmetic (``LinearKalmanFilter``: the same operations in the
-  same order, so the same bits; tested against filterpy). Two filters, one per subsystem:
+* ``KalmanWrenchObserver`` -- this project's Kalman form on ``filterpy.kalman.KalmanFilter``.
+  Two filters, one per subsystem:
   translational, world frame W (NWU): x = [v_W (3), F_W (3)], m_B v' = T R e3 - m_B g e3 + F,
   F a random walk; measured through the accelerometer (as z_a = m_B R a_imu_B - T R e3, the
   force the specific force implies) and the autopilot's velocity;
@@ -44,6 +43,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from filterpy.kalman import KalmanFilter
 from numpy.typing import NDArray
 
 from firmware_interface.scenario import Scenario
@@ -56,7 +56,6 @@ __all__ = [
     "HybridState",
     "HybridWrenchObserver",
     "KalmanWrenchObserver",
-    "LinearKalmanFilter",
     "ObserverDivergedError",
     "WrenchEstimate",
     "arm_gravity_wrench",
@@ -401,44 +400,6 @@ class _Inputs:
         return WrenchEstimate(t_us, f, t, fe, force_w)
 
 
-class LinearKalmanFilter:
-    """The part of ``filterpy.kalman.KalmanFilter`` the observer uses, operation for operation.
-
-    Why not filterpy itself: ``import filterpy.kalman`` pulls in scipy.stats (about 1 s of
-    start-up per companion process, on the lockstep critical path). ``predict`` and ``update``
-    below are filterpy's (alpha = 1, Joseph-form covariance update, ``np.linalg.inv``), with the
-    identity precomputed; the results are bit-identical (tests/unit/test_observer.py).
-    """
-
-    __slots__ = ("B", "F", "H", "K", "P", "Q", "R", "_I", "x")
-
-    def __init__(self, dim_x: int, dim_z: int, dim_u: int) -> None:
-        self.x = np.zeros((dim_x, 1))
-        self.P = np.eye(dim_x)
-        self.Q = np.eye(dim_x)
-        self.B = np.zeros((dim_x, dim_u))
-        self.F = np.eye(dim_x)
-        self.H = np.zeros((dim_z, dim_x))
-        self.R = np.eye(dim_z)
-        self.K = np.zeros((dim_x, dim_z))
-        self._I = np.eye(dim_x)
-
-    def predict(self, u: Mat) -> None:
-        F = self.F
-        self.x = np.dot(F, self.x) + np.dot(self.B, u)
-        self.P = 1.0 * np.dot(np.dot(F, self.P), F.T) + self.Q
-
-    def update(self, z: Mat) -> None:
-        H, R = self.H, self.R
-        y = z - np.dot(H, self.x)
-        PHT = np.dot(self.P, H.T)
-        S = np.dot(H, PHT) + R
-        K = self.K = np.dot(PHT, np.linalg.inv(S))
-        self.x = self.x + np.dot(K, y)
-        I_KH = self._I - np.dot(K, H)
-        self.P = np.dot(np.dot(I_KH, self.P), I_KH.T) + np.dot(np.dot(K, R), K.T)
-
-
 class _SteadyGain:
     """Fixed-gain form of a converged filter: x = F x + B u; x += K (z - H x).
 
@@ -459,7 +420,7 @@ class _SteadyGain:
         self.active = False
         self.F = self.B = self.H = self.K = np.zeros((0, 0))
 
-    def watch(self, kf: LinearKalmanFilter) -> None:
+    def watch(self, kf: KalmanFilter) -> None:
         P = kf.P
         if self.P_prev is not None and np.max(np.abs(P - self.P_prev)) <= self.rtol * np.max(
             np.abs(P)
@@ -477,13 +438,13 @@ class _SteadyGain:
         self.count = 0
         self.P_prev = None
 
-    def step(self, kf: LinearKalmanFilter, u: Mat, z: Mat) -> None:
+    def step(self, kf: KalmanFilter, u: Mat, z: Mat) -> None:
         x = self.F @ kf.x + self.B @ u
         kf.x = x + self.K @ (z - self.H @ x)
 
 
 class KalmanWrenchObserver:
-    """The Kalman wrench observer (two filters: translational W, rotational B).
+    """The Kalman wrench observer on filterpy (two filters: translational W, rotational B).
 
     ``steady_state_gain`` (default on) switches each filter to its converged gain once the
     covariance has settled (see ``_SteadyGain``); off, every sample runs filterpy's full
@@ -497,8 +458,8 @@ class KalmanWrenchObserver:
         self._ss_r = _SteadyGain()
         ob = scenario.companion.observer
         self.cfg = ob
-        self.kf_t = LinearKalmanFilter(dim_x=6, dim_z=6, dim_u=3)
-        self.kf_r = LinearKalmanFilter(dim_x=6, dim_z=3, dim_u=3)
+        self.kf_t = KalmanFilter(dim_x=6, dim_z=6, dim_u=3)
+        self.kf_r = KalmanFilter(dim_x=6, dim_z=3, dim_u=3)
         self.kf_t.H, self.kf_t.R = translational_measurement(self.io.m, ob.r_accel, ob.r_velocity)
         self.kf_r.H, self.kf_r.R = rotational_measurement(ob.r_gyro)
         self._dt_cached: float | None = None

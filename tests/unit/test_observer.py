@@ -348,32 +348,3 @@ def quat_to_R(q: np.ndarray) -> np.ndarray:
     from firmware_interface.frames import quat_to_rot
 
     return quat_to_rot(q / np.linalg.norm(q))
-
-
-def test_linear_kalman_filter_is_filterpy_bit_for_bit() -> None:
-    # LinearKalmanFilter replaces filterpy's KalmanFilter in the observer (start-up time): the
-    # same operations in the same order must give the same bits, not merely close numbers.
-    from filterpy.kalman import KalmanFilter
-
-    from udt_sitl.observer import LinearKalmanFilter
-
-    rng = np.random.default_rng(5)
-    ob = SC.companion.observer
-    F, B, Q = translational_model(DT, M_B, ob.q_velocity, ob.q_force)
-    H, R = translational_measurement(M_B, ob.r_accel, ob.r_velocity)
-    ours, ref = LinearKalmanFilter(6, 6, 3), KalmanFilter(dim_x=6, dim_z=6, dim_u=3)
-    x0 = rng.normal(size=(6, 1))
-    P0 = np.diag(rng.uniform(0.1, 2.0, 6))
-    for kf in (ours, ref):
-        kf.F, kf.B, kf.Q, kf.H, kf.R = F, B, Q, H, R
-        kf.x, kf.P = x0.copy(), P0.copy()
-    for _ in range(200):
-        u = rng.normal(size=(3, 1))
-        z = rng.normal(size=(6, 1))
-        ours.predict(u)
-        ref.predict(u=u)
-        ours.update(z)
-        ref.update(z)
-        assert np.array_equal(ours.x, ref.x)
-        assert np.array_equal(ours.P, ref.P)
-        assert np.array_equal(ours.K, ref.K)
