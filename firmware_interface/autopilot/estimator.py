@@ -39,6 +39,7 @@ _ALIGN_KP = 5.0
 _ALIGN_KI = 2.0
 _GPS_WINDOW_US = 1_000_000  # GPS-aided tilt: compare velocity changes over this window
 _GPS_AID_HOLD_US = 500_000  # fall back to the gravity reference when GPS stops this long
+_MAG_FLIGHT_WEIGHT = 0.1  # magnetometer heading weight in flight relative to the tilt reference
 _GYRO_BIAS_MAX = 0.05  # rad/s: bound of the bias estimate (turn-on bias is below 8.7e-3)
 
 
@@ -174,6 +175,11 @@ class AttitudeEstimator:
             )
             if n_ * n_ + e_ * e_ > 1e-8:
                 herr = _wrap_pi(math.atan2(e_, n_) - self.declination)
+                if not self.fast_align:
+                    # In flight a tilt error of d leaks d tan(inclination) (~2 d here) into the
+                    # magnetic heading; the gyro (its bias calibrated at rest) holds yaw better
+                    # over a flight, so the magnetometer only trims it slowly.
+                    herr *= _MAG_FLIGHT_WEIGHT
                 # A yaw too large by herr is undone by a rotation -herr about NED down.
                 ex -= herr * dx
                 ey -= herr * dy

@@ -7,7 +7,11 @@ import math
 import numpy as np
 
 from firmware_interface import frames
-from firmware_interface.autopilot.estimator import AttitudeEstimator, PositionEstimator
+from firmware_interface.autopilot.estimator import (
+    AttitudeEstimator,
+    BootCalibration,
+    PositionEstimator,
+)
 
 G = 9.80665
 B_NED = np.array([0.21523, 0.00771, 0.42741])
@@ -24,27 +28,36 @@ def att_err_deg(q_est: tuple[float, ...], R_true: np.ndarray) -> float:
 def test_attitude_converges_with_gyro_bias_and_noise() -> None:
     rng = np.random.default_rng(7)
     est = AttitudeEstimator(tuple(B_NED), G, 0.5)
+    cal = BootCalibration(G)
     bias = np.array([6e-3, -8e-3, 5e-3])  # rad/s, close to the 8.7e-3 turn-on bound
     yaw_rate = 0.3  # rad/s: a slow constant yaw rotation exercises gyro integration and mag
     roll, pitch = math.radians(8.0), math.radians(-5.0)
     errs = []
+    yaw = 0.0
     for k in range(int(30.0 / DT)):
         t = k * DT
-        R = frames.euler_to_rot(roll, pitch, yaw_rate * t)
+        # 1 s at rest (the boot calibration), then the yaw rotation starts
+        w_yaw = 0.0 if t < 1.0 else yaw_rate
+        yaw += w_yaw * DT
+        R = frames.euler_to_rot(roll, pitch, yaw)
         # Body rate of R(t) = Rz(psi(t)) Ry Rx: omega_b = R^T (0, 0, psi') in this ZYX set.
-        omega_b = R.T @ np.array([0.0, 0.0, yaw_rate])
+        omega_b = R.T @ np.array([0.0, 0.0, w_yaw])
         gyro = omega_b + bias + rng.normal(0.0, 1.8665e-4 / math.sqrt(DT), 3)
         acc = R.T @ np.array([0.0, 0.0, -G]) + rng.normal(0.0, 1.86e-3 / math.sqrt(DT), 3)
         mag = R.T @ B_NED + rng.normal(0.0, 4e-4 / math.sqrt(DT), 3)
-        if t > 5.0:
+        if cal.add(round(t * 1e6), tuple(acc), tuple(gyro)):
+            est.bias = list(cal.gyro_bias)  # tilted, not level: only the gyro part is taken
+        if t > 10.0:
             est.fast_align = False  # "armed": normal gains from here on
         est.update(DT, tuple(gyro), tuple(acc), tuple(mag))
         if t > 20.0:
             errs.append(att_err_deg(est.q, R))
     rms = math.sqrt(float(np.mean(np.square(errs))))
-    # Noise-limited: the filter bandwidth 0.5 rad/s on 0.6 deg/sqrt(Hz) accel-angle noise.
-    assert rms < 0.3, rms
-    np.testing.assert_allclose(est.bias, bias, atol=1.5e-3)  # bias learned within 20 %
+    # Noise-limited: the accelerometer angle noise (0.6 deg per sample) filtered at 0.5 rad/s,
+    # and the heading: held by the gyro in flight, trimmed by the magnetometer at a tenth of
+    # the tilt gain (its yaw error left from the alignment decays with a 20 s time constant).
+    assert rms < 0.35, rms
+    np.testing.assert_allclose(est.bias, bias, atol=1.5e-3)  # bias within 20 %
 
 
 def test_attitude_init_from_accel_and_mag() -> None:
