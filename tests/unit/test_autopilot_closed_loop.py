@@ -8,6 +8,7 @@ The project's PyBullet plant is flown by tests/integration/test_autopilot_*.py.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -40,7 +41,9 @@ class Rig:
     def tilt_deg(self) -> float:
         return math.degrees(math.acos(max(-1.0, min(1.0, self.pl.R[2, 2]))))
 
-    def run_until(self, cond, timeout_s: float, sp: object | None = None) -> float:  # type: ignore[no-untyped-def]
+    def run_until(
+        self, cond: Callable[[], bool], timeout_s: float, sp: object | None = None
+    ) -> float:
         t0 = self.pl.t_us
         while not cond():
             assert (self.pl.t_us - t0) * 1e-6 < timeout_s, "condition not reached in sim time"

@@ -75,7 +75,9 @@ def test_closed_loop_attitude_converges() -> None:
     Rd = frames.euler_to_rot(-0.1, 0.05, -0.3)
     dt = 0.001
     for _ in range(5000):
-        M = np.array(ctl.update(dt, r9(R), tuple(w), r9(Rd)))
+        M: np.ndarray = np.asarray(
+            ctl.update(dt, r9(R), (float(w[0]), float(w[1]), float(w[2])), r9(Rd))
+        )
         wdot = np.linalg.solve(Jm, M - np.cross(w, Jm @ w))
         w = w + wdot * dt
         R = R @ (np.eye(3) + frames.hat(w * dt))

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import pytest
@@ -65,7 +65,7 @@ class Bench:
 
 
 @pytest.fixture
-def bench() -> Bench:
+def bench() -> Iterator[Bench]:
     b = Bench()
     b.step(10)  # the plant's udpout peer learns nothing until we send; prime the link
     b.send(mav.MAVLink_heartbeat_message(18, 8, 0, 0, 0, 3))
