@@ -323,15 +323,22 @@ class OffboardNode:
             self.hold["hybrid"].append(fh)
         if not tap.enabled:
             return
-        tap.log(t_us, "companion/force_des_n", sp.force_des_n)
-        tap.log(t_us, "companion/force_est_n", fk)
-        tap.log(t_us, "companion/force_est_hybrid_n", fh)
+        # One log_many per step (the same lines as eight log calls, without a dict and a
+        # json.dumps per record: ~200 us a step before).
+        items: list[tuple[str, float | Sequence[float]]] = [
+            ("companion/force_des_n", float(sp.force_des_n)),
+            ("companion/force_est_n", fk),
+            ("companion/force_est_hybrid_n", fh),
+        ]
         if self.est is not None:
-            tap.log(t_us, "companion/force_est_e", self.est.force_e)
-        tap.log(t_us, "companion/thrust_sp_n", sp.thrust_n)
-        tap.log(t_us, "companion/thrust_sp_norm", sp.thrust_norm)
-        tap.log(t_us, "companion/roll_sp_rad", sp.roll_rad)
-        tap.log(t_us, "companion/alpha_sp_rad", sp.alpha_rad)
+            items.append(("companion/force_est_e", self.est.force_e.tolist()))
+        items += [
+            ("companion/thrust_sp_n", float(sp.thrust_n)),
+            ("companion/thrust_sp_norm", float(sp.thrust_norm)),
+            ("companion/roll_sp_rad", float(sp.roll_rad)),
+            ("companion/alpha_sp_rad", float(sp.alpha_rad)),
+        ]
+        tap.log_many(t_us, items)
 
     def _on_transition(self, t_us: int, phase: Phase, why: str) -> None:
         self.tap.text(t_us, "companion/phase", phase.value, why=why)
