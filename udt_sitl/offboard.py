@@ -176,8 +176,9 @@ class OffboardNode:
             # The IMU stream last: the other streams of a tick then precede the step it triggers.
             self.d.set_message_interval(_msg_id(self.d.imu_message), hz),
         ]
-        # ArduPilot: GUID_OPTIONS = 8 (thrust as thrust) before GUIDED_NOGPS; nothing for PX4.
-        msgs[:0] = self.d.offboard_setup()
+        # The firmware parameters the mission needs (PX4: no RC, arm output function; ArduPilot:
+        # GUID_OPTIONS = 8 thrust as thrust, a free servo output), before the mode switch.
+        msgs[:0] = self.d.offboard_setup(arm_cfg=self.s.arm)
         self.link.send_many(msgs)
 
     def _on_attitude(self, msg: Any) -> None:

@@ -104,6 +104,9 @@ class ArmServoConfig(Protocol):
     @property
     def ardupilot_servo(self) -> int: ...
 
+    @property
+    def channel(self) -> int: ...
+
 
 TargetLike = Target | tuple[int, int] | None
 
@@ -336,10 +339,25 @@ class Dialect(ABC):
             int(time_boot_ms) & 0xFFFFFFFF, t.system, t.component, mask, q, *rates, thrust,
         )  # fmt: skip
 
-    def offboard_setup(self, target: TargetLike = None) -> list[Msg]:
-        """Messages to send once before entering `offboard_mode` (none for PX4; ArduPilot's
-        GUID_OPTIONS thrust parameter)."""
+    def offboard_setup(
+        self, target: TargetLike = None, arm_cfg: ArmServoConfig | None = None
+    ) -> list[Msg]:
+        """Messages to send once before entering `offboard_mode`: the parameters the firmware
+        needs for this mission (PX4: offboard without an RC transmitter and the arm servo on an
+        "Offboard Actuator Set" output; ArduPilot: GUID_OPTIONS thrust and a free servo)."""
         return []
+
+    def param_set(
+        self, name: str, value: float, target: TargetLike = None, *, integer: bool = True
+    ) -> Msg:
+        """PARAM_SET of one parameter (MAV_PARAM_TYPE_INT32 or REAL32)."""
+        t = self._t(target)
+        raw = name.encode("ascii")
+        if len(raw) > 16:
+            raise DialectError(f"parameter name {name!r} is longer than 16 characters")
+        return self.mav.param_set_encode(
+            t.system, t.component, raw, float(value), 6 if integer else 9
+        )
 
     def _check_thrust(self, thrust_norm: float) -> float:
         return _thrust_norm(thrust_norm)

@@ -100,8 +100,14 @@ class ArduPilotDialect(Dialect):
             MAV_PARAM_TYPE_INT32,
         )  # fmt: skip
 
-    def offboard_setup(self, target: TargetLike = None) -> list[Msg]:
-        return [self.ardupilot_thrust_params(target)]
+    def offboard_setup(
+        self, target: TargetLike = None, arm_cfg: ArmServoConfig | None = None
+    ) -> list[Msg]:
+        """GUID_OPTIONS thrust; the arm's SERVOn_FUNCTION 0 so MAV_CMD_DO_SET_SERVO may drive it."""
+        msgs = [self.ardupilot_thrust_params(target)]
+        if arm_cfg is not None:
+            msgs.append(self.param_set(f"SERVO{int(arm_cfg.ardupilot_servo)}_FUNCTION", 0, target))
+        return msgs
 
     def arm_servo(
         self, value_m1_p1: float, arm_cfg: ArmServoConfig, target: TargetLike = None

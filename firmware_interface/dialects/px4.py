@@ -103,6 +103,28 @@ class Px4Dialect(Dialect):
             )
         return name
 
+    def offboard_setup(
+        self, target: TargetLike = None, arm_cfg: ArmServoConfig | None = None
+    ) -> list[Msg]:
+        """PX4 parameters for this mission on a vehicle flown by the companion alone:
+        COM_RC_IN_MODE 4 (no RC transmitter needed to arm), COM_RCL_EXCEPT 4 (no RC-loss
+        failsafe in OFFBOARD), and the output that drives the arm (HIL_ACTUATOR_CONTROLS index
+        `channel`, i.e. output channel + 1) set to function 300 + N, "Offboard Actuator Set N",
+        so that MAV_CMD_DO_SET_ACTUATOR moves it. PX4 ignores a PARAM_SET of a name it lacks;
+        the simulated autopilot answers only for its own parameters."""
+        msgs = [
+            self.param_set("COM_RC_IN_MODE", 4, target),
+            self.param_set("COM_RCL_EXCEPT", 4, target),
+        ]
+        if arm_cfg is not None:
+            out = int(arm_cfg.channel) + 1
+            msgs.append(
+                self.param_set(
+                    f"PWM_MAIN_FUNC{out}", 300 + int(arm_cfg.offboard_actuator_index), target
+                )
+            )
+        return msgs
+
     def arm_servo(
         self, value_m1_p1: float, arm_cfg: ArmServoConfig, target: TargetLike = None
     ) -> Msg:

@@ -204,7 +204,8 @@ def test_ardupilot_thrust_param(wire: Link) -> None:
     assert p.param_value == 8.0  # bit 3: thrust is thrust (PROTOCOLS.md section 4)
     (setup,) = APM.offboard_setup()
     assert roundtrip(wire, setup).param_id == "GUID_OPTIONS"
-    assert PX4.offboard_setup() == []
+    # PX4 without an arm config: only the no-RC parameters (see test_offboard_setup_parameters).
+    assert [m.param_id for m in PX4.offboard_setup()] == ["COM_RC_IN_MODE", "COM_RCL_EXCEPT"]
 
 
 # -- arm servo -----------------------------------------------------------------------------
@@ -294,3 +295,22 @@ def test_debug_vect_and_telemetry_rates(wire: Link) -> None:
         PX4.debug_vect("TOO_LONG_NAME", 0, (0, 0, 0))
     assert mavlink2.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS in PX4.telemetry_rates()
     assert mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW in APM.telemetry_rates()
+
+
+def test_offboard_setup_parameters() -> None:
+    """The parameters each firmware needs before the mission (PX4: no RC, the arm output on
+    "Offboard Actuator Set N" = function 300 + N; ArduPilot: thrust setpoints, a free servo)."""
+    from firmware_interface.dialects.ardupilot import ArduPilotDialect
+    from firmware_interface.dialects.px4 import Px4Dialect
+    from firmware_interface.scenario import load_case
+
+    arm = load_case(3).arm
+    mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+    px4 = {m.param_id: m.param_value for m in Px4Dialect(mav).offboard_setup(arm_cfg=arm)}
+    assert px4 == {
+        "COM_RC_IN_MODE": 4.0,
+        "COM_RCL_EXCEPT": 4.0,
+        f"PWM_MAIN_FUNC{arm.channel + 1}": 300.0 + arm.offboard_actuator_index,
+    }
+    ap = {m.param_id: m.param_value for m in ArduPilotDialect(mav).offboard_setup(arm_cfg=arm)}
+    assert ap == {"GUID_OPTIONS": 8.0, f"SERVO{arm.ardupilot_servo}_FUNCTION": 0.0}
