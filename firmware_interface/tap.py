@@ -73,7 +73,9 @@ class Tap:
         t = int(t_us)
         lines: list[str] = []
         for path, value in items:
-            if isinstance(value, (int, float)) and not isinstance(value, bool):
+            tv = type(value)
+            if tv is float or tv is int:
+                # exact types: a numpy scalar is a float subclass whose repr is not JSON
                 if value == value and value not in (_INF, -_INF):
                     lines.append(f'{{"t":{t},"p":"{path}","v":{value!r}}}\n')
                     continue
@@ -92,6 +94,18 @@ class Tap:
             self.count += len(lines)
         if t - self._last_flush_us >= _FLUSH_US:
             self._last_flush_us = t
+            f.flush()
+
+    def write_lines(self, t_us: int, lines: str, n: int) -> None:
+        """n complete record lines already formatted as ``log`` would write them (the caller
+        guarantees the format; hot loops with a fixed record layout, e.g. the plant's truth)."""
+        f = self._f
+        if f is None:
+            return
+        f.write(lines)
+        self.count += n
+        if t_us - self._last_flush_us >= _FLUSH_US:
+            self._last_flush_us = t_us
             f.flush()
 
     def text(self, t_us: int, path: str, text: str, **extra: Any) -> None:

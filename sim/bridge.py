@@ -87,6 +87,34 @@ class AutopilotGoneError(BridgeError):
 # ---- records and status -----------------------------------------------------------------
 
 
+#: (path, number of values; 0 = a scalar) of the plant/truth records, in the order written.
+_TRUTH_LAYOUT: tuple[tuple[str, int], ...] = (
+    ("plant/truth/pos_w", 3),
+    ("plant/truth/vel_w", 3),
+    ("plant/truth/acc_w", 3),
+    ("plant/truth/quat_w_b", 4),
+    ("plant/truth/omega_b", 3),
+    ("plant/truth/roll_rad", 0),
+    ("plant/truth/joint_rad", 0),
+    ("plant/truth/rotor_omega", 4),
+    ("plant/truth/thrust_n", 0),
+    ("plant/truth/force_w", 3),
+    ("plant/truth/force_e", 3),
+    ("plant/truth/contact", 0),
+    ("plant/truth/contact_point_w", 3),
+)
+
+
+def _truth_template() -> str:
+    """The 13 truth lines as one %-template ('@' stands for the time stamp): the bytes
+    ``Tap.log_many`` writes for finite Python floats and ints (``repr`` of each value)."""
+    out = []
+    for path, n in _TRUTH_LAYOUT:
+        v = "%r" if n == 0 else "[" + ",".join(["%r"] * n) + "]"
+        out.append(f'{{"t":@,"p":"{path}","v":{v}}}\n')
+    return "".join(out)
+
+
 class TruthRecorder:
     """Writes the ``plant/truth/*`` records of docs/INTERFACES.md at a sim-time rate."""
 
@@ -94,6 +122,11 @@ class TruthRecorder:
         self.tap = tap
         self._period_us = 1e6 / rate_hz
         self._next_us = 0.0
+        self._template = _truth_template()
+        # The repr of a finite float or int never contains an "n" ("nan", "inf" and numpy
+        # scalars' "np.float64(...)" do): a formatted block with exactly the template's own
+        # "n"s holds only plain JSON numbers.
+        self._n_count = self._template.count("n")
 
     def reset(self) -> None:
         self._next_us = 0.0
@@ -106,23 +139,46 @@ class TruthRecorder:
         if self._next_us <= t:
             self._next_us = t + self._period_us
         tr = plant.truth
+        values = (
+            tr.pos_w,
+            tr.vel_w,
+            tr.acc_w,
+            tr.quat_w_b,
+            tr.omega_b,
+            tr.roll_rad,
+            tr.joint_rad,
+            tr.rotor_omega,
+            tr.thrust_n,
+            tr.force_w,
+            tr.force_e,
+            tr.contact,
+            tr.contact_point_w,
+        )
+        # One %-format of all 13 lines instead of 13 records through log_many (~65 -> ~15 us
+        # a call at 50 Hz); anything unusual (NaN, a numpy scalar) takes log_many's path.
+        try:
+            text = self._template % (
+                *tr.pos_w,
+                *tr.vel_w,
+                *tr.acc_w,
+                *tr.quat_w_b,
+                *tr.omega_b,
+                tr.roll_rad,
+                tr.joint_rad,
+                *tr.rotor_omega,
+                tr.thrust_n,
+                *tr.force_w,
+                *tr.force_e,
+                tr.contact,
+                *tr.contact_point_w,
+            )
+        except TypeError:  # a vector of another length: the general path says what is wrong
+            text = ""
+        if text and text.count("n") == self._n_count:
+            self.tap.write_lines(t, text.replace("@", str(t)), len(_TRUTH_LAYOUT))
+            return
         self.tap.log_many(
-            t,
-            (
-                ("plant/truth/pos_w", tr.pos_w),
-                ("plant/truth/vel_w", tr.vel_w),
-                ("plant/truth/acc_w", tr.acc_w),
-                ("plant/truth/quat_w_b", tr.quat_w_b),
-                ("plant/truth/omega_b", tr.omega_b),
-                ("plant/truth/roll_rad", tr.roll_rad),
-                ("plant/truth/joint_rad", tr.joint_rad),
-                ("plant/truth/rotor_omega", tr.rotor_omega),
-                ("plant/truth/thrust_n", tr.thrust_n),
-                ("plant/truth/force_w", tr.force_w),
-                ("plant/truth/force_e", tr.force_e),
-                ("plant/truth/contact", tr.contact),
-                ("plant/truth/contact_point_w", tr.contact_point_w),
-            ),
+            t, ((path, v) for (path, _n), v in zip(_TRUTH_LAYOUT, values, strict=True))
         )
 
 

@@ -69,3 +69,36 @@ def test_truth_records_at_the_record_rate(tmp_path: Path) -> None:
     assert abs(pos[-1][2] - 0.03) < 1e-3 and len(pos[-1]) == 3
     _, q = series(records, "plant/truth/quat_w_b")
     assert len(q[-1]) == 4 and abs(q[-1][0] - 1.0) < 1e-6
+
+
+def _truth_lines(tmp_path: Path, name: str, plant: Plant, fast: bool) -> str:
+    tap = Tap(tmp_path / name)
+    rec = TruthRecorder(tap, 50.0)
+    if not fast:
+        rec._n_count = -1  # never matches: every call takes the log_many path
+    rec(plant)
+    n = tap.count
+    tap.close()
+    assert n == len(PATHS)
+    return (tmp_path / name).read_text()
+
+
+def test_truth_fast_format_writes_what_log_many_writes(tmp_path: Path) -> None:
+    # The one-template format of the 13 truth lines must be byte-identical to log_many's
+    # lines (the recorder and the summary read them), also when a value is not finite.
+    sc = load_case(3)
+    plant = Plant(sc, np.random.default_rng(1))
+    try:
+        for _ in range(30):
+            plant.step([0.6] * 4, 0.3)
+        plant.truth.contact = 2
+        a = _truth_lines(tmp_path, "fast.jsonl", plant, True)
+        b = _truth_lines(tmp_path, "slow.jsonl", plant, False)
+        assert a == b and a.count("\n") == len(PATHS)
+        plant.truth.force_w = (float("nan"), 1.0, 2.0)  # NaN: JSON "NaN" through log's path
+        plant.truth.thrust_n = np.float64(3.5)  # type: ignore[assignment]  # a numpy scalar
+        a = _truth_lines(tmp_path, "fast_nan.jsonl", plant, True)
+        b = _truth_lines(tmp_path, "slow_nan.jsonl", plant, False)
+        assert a == b and '"v":[NaN,1.0,2.0]' in a and '"v":3.5}' in a
+    finally:
+        plant.close()
