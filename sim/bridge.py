@@ -22,7 +22,7 @@ import select
 import socket
 import struct
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TextIO
 
@@ -139,7 +139,7 @@ class TruthRecorder:
         if self._next_us <= t:
             self._next_us = t + self._period_us
         tr = plant.truth
-        values = (
+        values: tuple[float | Sequence[float], ...] = (
             tr.pos_w,
             tr.vel_w,
             tr.acc_w,
