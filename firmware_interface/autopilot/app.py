@@ -369,6 +369,13 @@ class Autopilot:
                 cal.track(acc, dt)
         off = cal.acc_offset
         acc = (acc[0] - off[0], acc[1] - off[1], acc[2] - off[2])
+        c = self.commander
+        if c.armed and not c.landed and cal.enabled:
+            v = self.pos.vel
+            w = self.att.omega_frd
+            # slow, unaccelerated-ish flight: no drag, no rotation effects on the reading
+            if v[0] * v[0] + v[1] * v[1] + v[2] * v[2] < 1.0 and w[0] * w[0] + w[1] * w[1] < 0.25:
+                cal.track_flight(acc[0], acc[1], dt)
         self.acc_frd = acc
         att = self.att
         att.t_us = t
@@ -533,7 +540,9 @@ class Autopilot:
         if t - self._last_counters_us >= 1_000_000:
             self._last_counters_us = t
             for srv in self.servers:
-                tap.log(t, f"autopilot/link/{srv.name}", 0, counters=srv.link.counters.as_dict())
+                # one series per counter (autopilot/link/<link>/<counter>), plottable as is
+                for name, value in srv.link.counters.as_dict().items():
+                    tap.log(t, f"autopilot/link/{srv.name}/{name}", value)
 
     def estimator_report(self) -> tuple[float, float, int]:
         """(attitude RMS deg, position RMS m, samples) over the armed time, against truth."""

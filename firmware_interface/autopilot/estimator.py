@@ -40,6 +40,8 @@ _ALIGN_KI = 2.0
 _GPS_WINDOW_US = 1_000_000  # GPS-aided tilt: compare velocity changes over this window
 _GPS_AID_HOLD_US = 500_000  # fall back to the gravity reference when GPS stops this long
 _MAG_FLIGHT_WEIGHT = 0.1  # magnetometer heading weight in flight relative to the tilt reference
+_FLIGHT_BIAS_GATE2 = 0.15**2  # (m/s^2)^2: free-flight accelerometer x / y bias tracking gate
+_FLIGHT_BIAS_TAU_S = 4.0
 _GYRO_BIAS_MAX = 0.05  # rad/s: bound of the bias estimate (turn-on bias is below 8.7e-3)
 
 
@@ -432,6 +434,18 @@ class BootCalibration:
             self.gyro_bias = (mg[0], mg[1], mg[2])
         self.done = True
         return True
+
+    def track_flight(self, fx: float, fy: float, dt: float) -> None:
+        """In free flight the rotors' thrust is the only non-gravity force and it is along body
+        z (also with the arm: the rigid vehicle's specific force is T e3 / m_t), so the body
+        x / y accelerometer reading (offset-corrected: fx, fy) is what is left of the bias.
+        Gated at 0.15 m/s^2, which keeps contact forces above 0.1 N out (pushing, the reading
+        is several m/s^2); a 10 s time constant averages arm motion and rotation effects."""
+        if fx * fx + fy * fy > _FLIGHT_BIAS_GATE2:
+            return
+        k = dt / _FLIGHT_BIAS_TAU_S
+        o = self.acc_offset
+        self.acc_offset = (o[0] + k * fx, o[1] + k * fy, o[2])
 
     def track(self, acc: tuple[float, float, float], dt: float, tau_s: float = 2.0) -> None:
         """Keep the level offsets current while disarmed on the ground: the accelerometer bias

@@ -177,9 +177,11 @@ def modes(tmp: Path) -> list[tuple[int, str]]:
 
 def counters(tmp: Path) -> dict[str, int]:
     last: dict[str, int] = {}
+    prefix = "autopilot/link/offboard/"
     for r in read_records(tmp / "autopilot.jsonl"):
-        if r.get("p") == "autopilot/link/offboard":
-            last = r["counters"]
+        p = r.get("p", "")
+        if p.startswith(prefix):
+            last[p[len(prefix) :]] = int(r["v"])
     return last
 
 
