@@ -26,8 +26,8 @@ Control per phase (``udt_sitl.controller``):
   from the position loop's value to the desired phi_d while the contact feedforward
   f_E^d cos(beta0) ramps in (T_1);
 * INTERACT and HOLD: roll phi_d held, T_int = T_1 + u_f / (e3 . R e3) with the force PID on the
-  estimate; pitch 0 (x, out of the paper's plane, is held by the contact: see
-  ``_pitch_in_contact``).
+  estimate; yaw follows the vehicle and pitch holds the CoG along the heading (the pivot
+  about the tool tip: see ``_yaw_pitch_in_contact``).
 
 Why the approach does not hold phi_d in free flight: at a fixed roll the thrust has a
 horizontal component T sin(phi) that only the surface can balance, so a vehicle holding phi_d
@@ -105,6 +105,10 @@ RETREAT_TIMEOUT_US = 15_000_000
 LAND_TIMEOUT_US = 20_000_000
 LANDED_Z_M = 0.06  # above the take-off altitude
 Z_INTEGRATOR_LIMIT_N = 2.0
+#: In contact the pitch holds the CoG along the heading (``_yaw_pitch_in_contact``); 8 deg is
+#: ~1.4 m/s^2, far more than the pivot needs, and keeps the out-of-plane thrust well inside
+#: the tip's friction cone (tan 8 deg T ~ 1 N at mu f_n ~ 1 N only transiently).
+CONTACT_PITCH_MAX_RAD = math.radians(8.0)
 
 
 class Phase(StrEnum):
@@ -381,12 +385,34 @@ class Mission:
         )
         return T, roll, pitch
 
-    def _pitch_in_contact(self, tel: Telemetry) -> float:
-        """Pitch 0 while in contact: no out-of-plane thrust, so the tip needs no friction along
-        x. A friction force there acts on a ~0.5 m lever about Z_B and yaws the vehicle far
-        beyond a quadrotor's small yaw authority (k_m / k_f = 0.016 m): seen in closed loop on
-        the vertical wall (case 5) as a slow yaw run-away with a position loop on x."""
-        return 0.0
+    def _yaw_pitch_in_contact(self, tel: Telemetry) -> tuple[float, float]:
+        """(yaw, pitch) while in contact: yaw follows the vehicle, pitch holds the CoG.
+
+        Pinned at the tool tip, a rotation about the tip's vertical axis moves neither the
+        normal force nor friction nor gravity, and the thrust's horizontal part (along the arm)
+        keeps pointing through the tip: the pivot is neutral. Holding a fixed yaw *setpoint*
+        makes it unstable: the autopilot corrects a yaw error partly by tilting (the geometric
+        error of a rolled attitude has a body-y part, and roll/pitch are 4-10x stiffer than yaw),
+        so the thrust keeps its world azimuth while the arm turns, and a push towards the
+        surface from behind a pinned tip is a buckling strut, yaw stiffness -f_h L_h
+        (~ -1 N m/rad for 2 N at 0.48 m against the 0.24 N m/rad of the yaw loop; seen as an
+        exponential yaw run-away on the vertical wall). So the yaw setpoint is the estimated
+        yaw (the autopilot keeps only its yaw-rate damping), and the pivot is held where the
+        physics gives authority: a horizontal force at the CoG along the heading has the lever
+        L_h about the tip (T theta L_h, ~30x the rotors' yaw torque), so a PD on the CoG's
+        position along the heading (the free-flight gains; the pinned CoG moves like a free
+        one, effective mass m_t + J_zz / L_h^2) gives the pitch, limited to
+        ``CONTACT_PITCH_MAX_RAD``. The tip needs friction only for the small x force."""
+        R = tel.R_W_B
+        yaw = math.atan2(float(R[1, 0]), float(R[0, 0]))
+        hx, hy = math.cos(yaw), math.sin(yaw)
+        e = self._p_contact - tel.pos_w
+        e_h = hx * float(e[0]) + hy * float(e[1])
+        v_h = hx * float(tel.vel_w[0]) + hy * float(tel.vel_w[1])
+        a_h = self.c.xy_kp * e_h - self.c.xy_kd * v_h
+        pitch = math.atan2(a_h, self.g)
+        pitch = min(CONTACT_PITCH_MAX_RAD, max(-CONTACT_PITCH_MAX_RAD, pitch))
+        return yaw, pitch
 
     def _contact_thrust(self, tel: Telemetry, ff_fraction: float) -> float:
         c = self.c
@@ -427,7 +453,7 @@ class Mission:
         self._checks(tel)
         ph = self.phase
         force_des = 0.0
-        T, roll, pitch = 0.0, 0.0, 0.0
+        T, roll, pitch, yaw = 0.0, 0.0, 0.0, 0.0
 
         if ph is Phase.WAIT_HEARTBEAT:
             if tel.heartbeat_seen:
@@ -465,10 +491,10 @@ class Mission:
             self._last_roll = roll
             self._free_flight_transitions(tel, ref, arrived, req)
         elif ph in IN_CONTACT:
-            T, roll, pitch, force_des = self._contact_step(tel, dt)
+            T, roll, pitch, yaw, force_des = self._contact_step(tel, dt)
         ph = self.phase
         if ph in (Phase.DISARM, *FINAL, *PRE_FLIGHT):
-            T, roll, pitch = 0.0, 0.0, 0.0
+            T, roll, pitch, yaw = 0.0, 0.0, 0.0, 0.0
             if ph is Phase.DISARM:
                 if not tel.armed:
                     self._go(
@@ -481,7 +507,7 @@ class Mission:
 
         T = min(self.t_max, max(0.0, T))
         sp = Setpoint(
-            attitude_setpoint(roll, pitch, 0.0),
+            attitude_setpoint(roll, pitch, yaw),
             T,
             normalized_thrust(T, self.t_max, self.autopilot),
             roll,
@@ -603,11 +629,11 @@ class Mission:
             )
             self._start_segment(tel, self.plan.approach_w, TRANSIT_SPEED_M_S)
 
-    def _contact_step(self, tel: Telemetry, dt: float) -> tuple[float, float, float, float]:
+    def _contact_step(self, tel: Telemetry, dt: float) -> tuple[float, float, float, float, float]:
         t = tel.t_us
         ph = self.phase
         c = self.c
-        pitch = self._pitch_in_contact(tel)
+        yaw, pitch = self._yaw_pitch_in_contact(tel)
         if ph is Phase.CONTACT:
             s = min(1.0, self._elapsed(t) / (ROLL_RAMP_S * 1e6))
             roll = self._roll_start + s * (self.plan.roll_rad - self._roll_start)
@@ -618,7 +644,7 @@ class Mission:
                 )
                 self._t_ok = None
                 self._t_low = None
-            return T, roll, pitch, s * self.plan.force_n
+            return T, roll, pitch, yaw, s * self.plan.force_n
         roll = self.plan.roll_rad
         u_f, self._pid = force_pid_step(
             self._pid,
@@ -638,13 +664,13 @@ class Mission:
         slide = math.sqrt(float(d @ d))
         if slide > SLIDE_LIMIT_M:
             self._abort(tel, f"slid {slide:.2f} m from the contact point in {ph.value}")
-            return T, roll, pitch, self.plan.force_n
+            return T, roll, pitch, yaw, self.plan.force_n
         # Contact lost: the estimate stayed below half the switching threshold.
         if tel.force_n < 0.5 * c.contact_threshold_n:
             self._t_low = t if self._t_low is None else self._t_low
             if t - self._t_low >= CONTACT_LOST_US:
                 self._abort(tel, f"contact lost in {ph.value}: estimated force {tel.force_n:.3f} N")
-                return T, roll, pitch, self.plan.force_n
+                return T, roll, pitch, yaw, self.plan.force_n
         else:
             self._t_low = None
         if ph is Phase.INTERACT:
@@ -665,4 +691,4 @@ class Mission:
                 )
         elif ph is Phase.HOLD and self._elapsed(t) >= self.m.hold_s * 1e6:
             self._start_retreat(tel, f"held for {self.m.hold_s:g} s")
-        return T, roll, pitch, self.plan.force_n
+        return T, roll, pitch, yaw, self.plan.force_n
