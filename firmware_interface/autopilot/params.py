@@ -68,7 +68,7 @@ class AutopilotParams:
             # pivots about the tool tip: j = (J + m r^2) / J ~ 12 for the 0.5 m arm, so kI must
             # stay below kW kR / 12; 0.03 kW kR keeps a 2.7x margin there (a limit cycle of
             # +-0.7 deg of roll in contact with 0.1) and an integral time kR / kI ~ 2 s in flight.
-            k_i=[0.03 * a.att_k_w[i] * a.att_k_r[i] for i in range(3)],
+            k_i=[a.att_k_i_ratio * a.att_k_w[i] * a.att_k_r[i] for i in range(3)],
             rate_max_rad_s=math.radians(a.rate_max_dps),
             tilt_max_rad=math.radians(a.tilt_max_deg),
             pos_kp=list(a.pos_kp),
