@@ -32,7 +32,7 @@ from firmware_interface.px4_sim import crc16_mcrf4xx as _crc_wrapped
 try:  # the C CRC directly: the px4_sim wrapper costs a Python call per use on the hot path
     from fastcrc.crc16 import mcrf4xx as crc16_mcrf4xx
 except ImportError:  # pragma: no cover - fastcrc ships with pymavlink's usual installs
-    crc16_mcrf4xx = _crc_wrapped
+    crc16_mcrf4xx = _crc_wrapped  # type: ignore[assignment]
 
 __all__ = ["SimClosedError", "SimConnectError", "SimConnection"]
 
