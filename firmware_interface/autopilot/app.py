@@ -128,7 +128,6 @@ class Autopilot:
         self.home_set = False
         self.sp = OffboardSetpoint()
         self.R_d: tuple[float, ...] = self.R
-        self.att_sp_q = (1.0, 0.0, 0.0, 0.0)
         self.omega_d = (0.0, 0.0, 0.0)
         self.thrust_u = 0.0
         self.hold_pos: list[float] = [0.0, 0.0, 0.0]

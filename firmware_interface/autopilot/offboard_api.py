@@ -18,11 +18,12 @@ import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from firmware_interface.autopilot import commander as cmdr
 from firmware_interface.autopilot import params as prm
-from firmware_interface.frames import ned_to_geodetic
+from firmware_interface.frames import ned_to_geodetic, rot_to_quat
 from firmware_interface.link import Dispatcher, Link
 
 if TYPE_CHECKING:
@@ -341,7 +342,9 @@ class OffboardServer:
 
     def attitude_target(self) -> Any:
         ap = self.ap
-        sp = ap.att_sp_q
+        # The attitude the controller is driving to (q w, x, y, z NED -> FRD), converted here
+        # at the stream's 10 Hz rather than every tick.
+        sp = rot_to_quat(np.asarray(ap.R_d, dtype=float).reshape(3, 3)).tolist()
         wd = ap.omega_d
         return mav.MAVLink_attitude_target_message(
             ap.t_ms, 0, list(sp), wd[0], wd[1], wd[2], ap.thrust_u

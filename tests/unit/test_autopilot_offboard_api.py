@@ -234,3 +234,20 @@ def test_gcs_link_serves_its_own_rates() -> None:
     assert 95 <= got["off"].count("ATTITUDE") <= 101
     assert 18 <= got["gcs"].count("ATTITUDE") <= 21
     assert "HEARTBEAT" in got["gcs"] and "HIGHRES_IMU" not in got["gcs"]
+
+
+def test_attitude_target_reports_the_setpoint(bench: Bench) -> None:
+    bench.step(800)  # calibrated and aligned
+    bench.send(cmd(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0))
+    assert bench.wait_for(ack_of(mav.MAV_CMD_COMPONENT_ARM_DISARM)).result == 0
+    q = [0.9961947, 0.0871557, 0.0, 0.0]  # 10 deg roll, NED -> FRD (w, x, y, z)
+    sp = mav.MAVLink_set_attitude_target_message(0, 1, 1, 7, q, 0, 0, 0, 0.3)
+    for _ in range(5):
+        bench.send(sp)
+        bench.step(10)
+    bench.send(cmd(mav.MAV_CMD_DO_SET_MODE, 1, 6, 0))
+    assert bench.wait_for(ack_of(mav.MAV_CMD_DO_SET_MODE)).result == 0
+    bench.send(sp)
+    m = bench.wait_for(lambda m: m.get_type() == "ATTITUDE_TARGET" and m.thrust > 0.0, 60)
+    # float32 on the wire: 1e-6
+    assert m.q == pytest.approx(q, abs=1e-6) and m.thrust == pytest.approx(0.3, abs=1e-6)
