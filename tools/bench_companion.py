@@ -12,7 +12,7 @@ second that reports OFFBOARD and armed) is fed to ``Link.feed`` and dispatched t
 with seeded sensor noise, so the mission walks STREAM .. TAKEOFF and stays there; both
 observers, the mission step, the MAVLink encoding of the step's messages and (unless
 ``--no-record``) the ``companion/*`` records run every step. Sends go nowhere (a udpin link
-without a peer makes no syscall). Reported: wall microseconds per control step (parse +
+without a peer makes no syscall). Reported (the fastest of ``--repeat`` runs): CPU and wall microseconds per control step (parse +
 dispatch + step + encode + records), and the time to import ``udt_sitl.offboard``.
 """
 
@@ -97,10 +97,10 @@ def bench(case: int, steps: int, record: bool, profile: bool = False) -> dict[st
 
             prof = Profiler(interval=0.0001)
             prof.start()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for d in data:
             dispatch(feed(d))
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         if prof is not None:
             prof.stop()
             print(prof.output_text(unicode=False, color=False))
@@ -112,6 +112,7 @@ def bench(case: int, steps: int, record: bool, profile: bool = False) -> dict[st
         "record": record,
         "wall_s": wall,
         "us_per_step": 1e6 * wall / max(1, node.steps),
+        "cpu_us_per_step": 1e6 * cpu / max(1, node.steps),
     }
 
 
@@ -134,14 +135,19 @@ def main() -> int:
     p.add_argument("--no-record", action="store_true")
     p.add_argument("--json", action="store_true")
     p.add_argument("--profile", action="store_true", help="pyinstrument profile of the loop")
+    p.add_argument(
+        "--repeat", type=int, default=3, help="runs; the fastest is reported (shared machine)"
+    )
     a = p.parse_args()
-    r = bench(a.case, a.steps, not a.no_record, a.profile)
+    runs = [bench(a.case, a.steps, not a.no_record, a.profile) for _ in range(max(1, a.repeat))]
+    r = min(runs, key=lambda x: x["cpu_us_per_step"])
     r["import_s"] = min(import_time_s() for _ in range(3))
     if a.json:
         print(json.dumps(r, indent=2))
     else:
         print(
-            f"companion in process: {r['us_per_step']:.0f} us per control step over "
+            f"companion in process: {r['cpu_us_per_step']:.0f} us CPU "
+            f"({r['us_per_step']:.0f} us wall) per control step over "
             f"{r['steps']} steps (records {'on' if r['record'] else 'off'}, ended in "
             f"{r['phase']}); import udt_sitl.offboard {r['import_s'] * 1e3:.0f} ms"
         )

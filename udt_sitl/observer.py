@@ -59,6 +59,7 @@ __all__ = [
     "ObserverDivergedError",
     "WrenchEstimate",
     "arm_gravity_wrench",
+    "body_inputs_from_wire",
     "contact_wrench",
     "force_in_e",
     "hybrid_step",
@@ -288,12 +289,33 @@ class WrenchEstimate:
         return R_W_B @ self.torque_b
 
 
+#: (accel_b, omega_b, vel_w, R_W_B): the wire telemetry in the internal frames.
+BodyInputs = tuple[Vec, Vec, Vec, Mat]
+
+
+def body_inputs_from_wire(
+    accel_frd: Vec, gyro_frd: Vec, vel_ned: Vec, q_ned_frd: Vec
+) -> BodyInputs:
+    """FRD / NED wire vectors -> FLU / NWU (y and z negated: the same bits as multiplying by
+    (1, -1, -1)) and R_W_B. Both observers take the same inputs: the node converts once and
+    passes the result to both (``body_inputs=``)."""
+    a, g, v = accel_frd, gyro_frd, vel_ned
+    return (
+        np.array([float(a[0]), -float(a[1]), -float(a[2])]),
+        np.array([float(g[0]), -float(g[1]), -float(g[2])]),
+        np.array([float(v[0]), -float(v[1]), -float(v[2])]),
+        quat_ned_frd_to_R_W_B(q_ned_frd),
+    )
+
+
 class _Inputs:
     """Wire -> internal conversion and the known rotor wrench, shared by both observers."""
 
     def __init__(self, scenario: Scenario) -> None:
         self.m = scenario.vehicle.mass_body_kg
         self.J = np.asarray(scenario.vehicle.inertia_kgm2, dtype=float)
+        j0, j1, j2 = self.J.tolist()
+        self.J_floats = (float(j0), float(j1), float(j2))
         self.g = scenario.world.gravity_m_s2
         self.arm = scenario.arm
         self.rotors = RotorModel(scenario.vehicle)
@@ -320,11 +342,11 @@ class _Inputs:
         thrust_n: float | None,
         dt_s: float,
         rotor_wrench: tuple[float, Vec] | None = None,
+        body_inputs: BodyInputs | None = None,
     ) -> tuple[Vec, Vec, Vec, Mat, float, Vec]:
-        accel_b = np.asarray(accel_frd, dtype=float) * _FLIP
-        omega_b = np.asarray(gyro_frd, dtype=float) * _FLIP
-        vel_w = np.asarray(vel_ned, dtype=float) * _FLIP
-        R = quat_ned_frd_to_R_W_B(np.asarray(q_ned_frd, dtype=float))
+        if body_inputs is None:
+            body_inputs = body_inputs_from_wire(accel_frd, gyro_frd, vel_ned, q_ned_frd)
+        accel_b, omega_b, vel_w, R = body_inputs
         if rotor_wrench is not None:
             T, tau = rotor_wrench  # computed once by the caller for both observers
         elif motor_cmds is not None:
@@ -358,20 +380,23 @@ class _Inputs:
         self, t_us: int, force_w: Vec, torque_b: Vec, R: Mat, alpha: float
     ) -> WrenchEstimate:
         """D, the calibration and the E frame: ``arm_gravity_wrench``, ``contact_wrench`` and
-        ``force_in_e`` written out in floats (this runs twice per control step)."""
+        ``force_in_e`` written out in floats (this runs twice per control step). Element-wise
+        steps are plain floats (the same IEEE operations as numpy's); the matrix products stay
+        numpy's (its matmul sums in another order than a written-out dot product)."""
         a = self.arm
         w = a.mass_kg * self.g
         ca, sa = math.cos(alpha), math.sin(alpha)
         # D force -m_E g e3 (W); in B it is -m_E g R^T e3 = -m_E g (R[2, 0], R[2, 1], R[2, 2]).
-        gx, gy, gz = -w * float(R[2, 0]), -w * float(R[2, 1]), -w * float(R[2, 2])
+        r2 = R[2]
+        gx, gy, gz = -w * float(r2[0]), -w * float(r2[1]), -w * float(r2[2])
         ry, rz = -sa * a.cog_m, a.joint_offset_m + ca * a.cog_m
-        d_t = np.array([ry * gz - rz * gy, rz * gx, -ry * gx])  # r_B x f_B with r_B = (0, ry, rz)
-        f = force_w.copy()
-        f[2] += w
-        t = torque_b - d_t
+        # r_B x f_B with r_B = (0, ry, rz), subtracted from the torque estimate
+        tb0, tb1, tb2 = float(torque_b[0]), float(torque_b[1]), float(torque_b[2])
+        t0, t1, t2 = tb0 - (ry * gz - rz * gy), tb1 - rz * gx, tb2 - -ry * gx
+        f = np.array([float(force_w[0]), float(force_w[1]), float(force_w[2]) + w])
         if self._cal_end_us is not None:
             self._cal_f += R.T @ f
-            self._cal_t += t
+            self._cal_t += np.array([t0, t1, t2])
             self._cal_n += 1
             if t_us >= self._cal_end_us:
                 self.bias_f_b = self._cal_f / self._cal_n
@@ -380,7 +405,8 @@ class _Inputs:
                 self.calibrated = True
         if self.calibrated:
             f -= R @ self.bias_f_b
-            t = t - self.bias_t_b
+            bt = self.bias_t_b
+            t0, t1, t2 = t0 - float(bt[0]), t1 - float(bt[1]), t2 - float(bt[2])
         ff = float(f @ f)
         if not math.isfinite(ff):
             raise ObserverDivergedError(
@@ -394,10 +420,10 @@ class _Inputs:
                 f"wrench estimate beyond {DIVERGED_FORCE_N:g} N for {DIVERGED_SAMPLES} samples "
                 f"at t = {t_us} us: force_w = {f}"
             )
-        fb = R.T @ f
+        fb0, fb1, fb2 = (R.T @ f).tolist()
         # -(R_x(alpha)^T f_B): the force the tool exerts, in E.
-        fe = np.array([-fb[0], -(ca * fb[1] + sa * fb[2]), -(-sa * fb[1] + ca * fb[2])])
-        return WrenchEstimate(t_us, f, t, fe, force_w)
+        fe = np.array([-fb0, -(ca * fb1 + sa * fb2), -(-sa * fb1 + ca * fb2)])
+        return WrenchEstimate(t_us, f, np.array([t0, t1, t2]), fe, force_w)
 
 
 class _SteadyGain:
@@ -503,13 +529,23 @@ class KalmanWrenchObserver:
         thrust_n: float | None = None,
         joint_rad: float = 0.0,
         rotor_wrench: tuple[float, Vec] | None = None,
+        body_inputs: BodyInputs | None = None,
     ) -> WrenchEstimate:
         """One sample. Known input: ``rotor_wrench`` (T N, tau_B N m) when given, else the
-        motor commands through the rotor model, else the commanded collective thrust."""
+        motor commands through the rotor model, else the commanded collective thrust.
+        ``body_inputs``: ``body_inputs_from_wire`` of the same telemetry, if the caller has it."""
         io = self.io
         dt = io.dt(t_us)
         a_b, w_b, v_w, R, T, tau = io.convert(
-            accel_frd, gyro_frd, vel_ned, q_ned_frd, motor_cmds, thrust_n, dt, rotor_wrench
+            accel_frd,
+            gyro_frd,
+            vel_ned,
+            q_ned_frd,
+            motor_cmds,
+            thrust_n,
+            dt,
+            rotor_wrench,
+            body_inputs,
         )
         f_raw = accel_force_w(a_b, T, R, io.m)
         if not self.started:
@@ -535,8 +571,18 @@ class KalmanWrenchObserver:
                     kf.update(z)
                     if self.steady_state_gain:
                         ss.watch(kf)
-        self._u_t = translational_input(T, R, io.m, io.g).reshape(3, 1)
-        self._u_r = rotational_input(tau, w_b, io.J).reshape(3, 1)
+        # translational_input and rotational_input written out in floats (element-wise only:
+        # the same operations, so the same bits), as (3, 1) columns for the filters.
+        c = T / io.m
+        r = R.tolist()
+        self._u_t = np.array([[r[0][2] * c], [r[1][2] * c], [r[2][2] * c - io.g]])
+        J0, J1, J2 = io.J_floats
+        w0, w1, w2 = w_b.tolist()
+        l0, l1, l2 = J0 * w0, J1 * w1, J2 * w2
+        ta0, ta1, ta2 = float(tau[0]), float(tau[1]), float(tau[2])
+        self._u_r = np.array(
+            [[ta0 - (w1 * l2 - w2 * l1)], [ta1 - (w2 * l0 - w0 * l2)], [ta2 - (w0 * l1 - w1 * l0)]]
+        )
         xt = self.kf_t.x
         xr = self.kf_r.x
         return io.finish(t_us, xt[3:6, 0].copy(), xr[3:6, 0].copy(), R, joint_rad)
@@ -553,6 +599,40 @@ class HybridWrenchObserver:
         self.state: HybridState | None = None
         self._tau_prev = np.zeros(3)
         self._T_prev = 0.0
+        self._gain_dt: float | None = None
+        self._gain = 0.0
+
+    def _step(self, a_b: Vec, w_b: Vec, R: Mat, T: float, dt: float) -> HybridState:
+        """``hybrid_step`` with the previous rotor torque: the same operations in the same
+        order (tested bit for bit), element-wise parts in floats, R @ v by numpy, and the
+        force gain 1 - exp(-K_F dt) cached for the (constant) control period."""
+        s = self.state
+        assert s is not None
+        io = self.io
+        if dt != self._gain_dt:
+            self._gain_dt = dt
+            self._gain = 1.0 - math.exp(-self.k_force * dt)
+        a = self._gain
+        f0, f1, f2 = accel_force_w(a_b, T, R, io.m).tolist()
+        p0, p1, p2 = s.force_w.tolist()
+        force_w = np.array([p0 + a * (f0 - p0), p1 + a * (f1 - p1), p2 + a * (f2 - p2)])
+        J0, J1, J2 = io.J_floats
+        w0, w1, w2 = w_b.tolist()
+        l0, l1, l2 = J0 * w0, J1 * w1, J2 * w2
+        tp = self._tau_prev
+        u0, u1, u2 = float(tp[0]), float(tp[1]), float(tp[2])
+        t0, t1, t2 = s.torque_b.tolist()
+        e0, e1, e2 = s.e_l_b.tolist()
+        # e_L += dt (L x omega + tau_rotors + tau_hat); tau_hat = K_T (L - e_L)
+        e0 = e0 + dt * (((l1 * w2 - l2 * w1) + u0) + t0)
+        e1 = e1 + dt * (((l2 * w0 - l0 * w2) + u1) + t1)
+        e2 = e2 + dt * (((l0 * w1 - l1 * w0) + u2) + t2)
+        k = self.k_torque
+        return HybridState(
+            force_w,
+            np.array([e0, e1, e2]),
+            np.array([k * (l0 - e0), k * (l1 - e1), k * (l2 - e2)]),
+        )
 
     def start_calibration(self, t_us: int) -> None:
         self.io.start_calibration(t_us)
@@ -576,31 +656,29 @@ class HybridWrenchObserver:
         thrust_n: float | None = None,
         joint_rad: float = 0.0,
         rotor_wrench: tuple[float, Vec] | None = None,
+        body_inputs: BodyInputs | None = None,
     ) -> WrenchEstimate:
         """One sample. Known input: ``rotor_wrench`` (T N, tau_B N m) when given, else the
-        motor commands through the rotor model, else the commanded collective thrust."""
+        motor commands through the rotor model, else the commanded collective thrust.
+        ``body_inputs``: ``body_inputs_from_wire`` of the same telemetry, if the caller has it."""
         io = self.io
         dt = io.dt(t_us)
         a_b, w_b, _v, R, T, tau = io.convert(
-            accel_frd, gyro_frd, vel_ned, q_ned_frd, motor_cmds, thrust_n, dt, rotor_wrench
+            accel_frd,
+            gyro_frd,
+            vel_ned,
+            q_ned_frd,
+            motor_cmds,
+            thrust_n,
+            dt,
+            rotor_wrench,
+            body_inputs,
         )
         if self.state is None:
             self.state = hybrid_init(a_b, w_b, R, T, io.m, io.J)
         elif dt > 0.0:
             # The momentum integral uses the previous sample's rotor torque (ZOH, as the Kalman).
-            self.state = hybrid_step(
-                self.state,
-                a_b,
-                w_b,
-                R,
-                T,
-                self._tau_prev,
-                dt,
-                io.m,
-                io.J,
-                self.k_force,
-                self.k_torque,
-            )
+            self.state = self._step(a_b, w_b, R, T, dt)
         self._tau_prev = tau
         s = self.state
         return io.finish(t_us, s.force_w.copy(), s.torque_b.copy(), R, joint_rad)

@@ -60,7 +60,7 @@ from udt_sitl.observer import (
     KalmanWrenchObserver,
     ObserverDivergedError,
     WrenchEstimate,
-    quat_ned_frd_to_R_W_B,
+    body_inputs_from_wire,
 )
 from udt_sitl.thrust import RotorModel
 
@@ -235,12 +235,14 @@ class OffboardNode:
         else:
             thrust = self.thrust_sp_n if self.armed else 0.0
         alpha = self.joint_rad if self.joint_rad is not None else self.mission.joint_cmd_rad
+        # The wire -> body conversion once for both observers (and R for the mission).
+        body = body_inputs_from_wire(accel_frd, gyro_frd, self.vel_ned, q)
         try:
             self.est = self.kalman.update(
-                t_us, accel_frd, gyro_frd, self.vel_ned, q, None, thrust, alpha, wrench
+                t_us, accel_frd, gyro_frd, self.vel_ned, q, None, thrust, alpha, wrench, body
             )
             self.est_h = self.hybrid.update(
-                t_us, accel_frd, gyro_frd, self.vel_ned, q, None, thrust, alpha, wrench
+                t_us, accel_frd, gyro_frd, self.vel_ned, q, None, thrust, alpha, wrench, body
             )
         except ObserverDivergedError as exc:
             if self.estimate_ok:
@@ -248,7 +250,7 @@ class OffboardNode:
             self.estimate_ok = False
         used = self.est_h if self.use_hybrid else self.est
         f_loop = used.f_e_n if (used is not None and self.estimate_ok) else math.nan
-        R = quat_ned_frd_to_R_W_B(q)
+        R = body[3]
         tel = Telemetry(
             t_us,
             self.pos_ned * _FLIP,

@@ -348,3 +348,79 @@ def quat_to_R(q: np.ndarray) -> np.ndarray:
     from firmware_interface.frames import quat_to_rot
 
     return quat_to_rot(q / np.linalg.norm(q))
+
+
+def test_float_forms_are_the_reference_forms_bit_for_bit() -> None:
+    # The observers' hot paths are written out in floats (speed, issue 6); they must give the
+    # very bits of the array reference forms (hybrid_step, translational_input,
+    # rotational_input, the D / bias / E-frame steps), not merely close numbers: the lockstep
+    # run is deterministic and its summary is compared run against run.
+    from udt_sitl.observer import _Inputs, body_inputs_from_wire, hybrid_init, hybrid_step
+
+    rng = np.random.default_rng(23)
+    J = np.asarray(SC.vehicle.inertia_kgm2, dtype=float)
+    ob = SC.companion.observer
+    hyb = HybridWrenchObserver(SC)
+    kal = KalmanWrenchObserver(SC)
+    ref = None
+    tau_prev = np.zeros(3)
+    io_ref = _Inputs(SC)
+    for k in range(300):
+        t = 20_000 * (k + 1)
+        a = rng.normal(0.0, 2.0, 3) + np.array([0.0, 0.0, -G])
+        w = rng.normal(0.0, 0.5, 3)
+        v = rng.normal(0.0, 0.3, 3)
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        T, tau = float(rng.uniform(5.0, 12.0)), rng.normal(0.0, 0.05, 3)
+        alpha = float(rng.uniform(-1.0, 1.0))
+        body = body_inputs_from_wire(a, g := w, v, q)
+        a_b, w_b, v_w, R = body
+        assert np.array_equal(a_b, a * FLIP) and np.array_equal(v_w, v * FLIP)
+        assert np.array_equal(w_b, g * FLIP)
+        if k == 100:
+            hyb.start_calibration(t)
+            io_ref.start_calibration(t)
+        est = hyb.update(t, a, w, v, q, rotor_wrench=(T, tau), joint_rad=alpha, body_inputs=body)
+        kal.update(t, a, w, v, q, rotor_wrench=(T, tau), joint_rad=alpha)
+        if ref is None:
+            ref = hybrid_init(a_b, w_b, R, T, M_B, J)
+        else:
+            ref = hybrid_step(
+                ref, a_b, w_b, R, T, tau_prev, DT, M_B, J, ob.force_gain, ob.torque_gain
+            )
+        tau_prev = tau
+        assert hyb.state is not None
+        assert np.array_equal(hyb.state.force_w, ref.force_w)
+        assert np.array_equal(hyb.state.e_l_b, ref.e_l_b)
+        assert np.array_equal(hyb.state.torque_b, ref.torque_b)
+        assert np.array_equal(kal._u_t[:, 0], translational_input(T, R, M_B, G))
+        assert np.array_equal(kal._u_r[:, 0], rotational_input(tau, w_b, J))
+        # finish(): D, bias and E frame against the array forms
+        d_f, d_t = arm_gravity_wrench(
+            R, alpha, SC.arm.mass_kg, SC.arm.cog_m, SC.arm.joint_offset_m, G
+        )
+        # the reference calibration runs on the reference numbers
+        if io_ref.calibrating:
+            f_cal = ref.force_w - d_f
+            io_ref._cal_f += R.T @ f_cal
+            io_ref._cal_t += ref.torque_b - d_t
+            io_ref._cal_n += 1
+            if io_ref._cal_end_us is not None and t >= io_ref._cal_end_us:
+                io_ref.bias_f_b = io_ref._cal_f / io_ref._cal_n
+                io_ref.bias_t_b = io_ref._cal_t / io_ref._cal_n
+                io_ref._cal_end_us = None
+        bias_f = io_ref.bias_f_b if hyb.io.calibrated else np.zeros(3)
+        bias_t = io_ref.bias_t_b if hyb.io.calibrated else np.zeros(3)
+        if hyb.io.calibrated:
+            assert np.array_equal(hyb.io.bias_f_b, io_ref.bias_f_b)
+        f_ref, t_ref = contact_wrench(ref.force_w, ref.torque_b, R, d_f, d_t, bias_f, bias_t)
+        assert np.array_equal(est.force_w, f_ref)
+        assert np.array_equal(est.torque_b, t_ref)
+        # the E frame as the array form of finish() computes it (R^T f, then R_x(alpha)^T)
+        fb = R.T @ f_ref
+        ca, sa = math.cos(alpha), math.sin(alpha)
+        fe_ref = -np.array([fb[0], ca * fb[1] + sa * fb[2], -sa * fb[1] + ca * fb[2]])
+        assert np.array_equal(est.force_e, fe_ref)
+        assert_allclose(est.force_e, force_in_e(f_ref, R, alpha), atol=1e-12)
+    assert hyb.io.calibrated
