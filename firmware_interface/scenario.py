@@ -323,11 +323,26 @@ class AutopilotConfig:
     """Gains and failsafes of the simulated PX4-flavoured autopilot."""
 
     # Geometric attitude control (Lee, Leok, McClamroch 2010), moments M = -kR eR - kW eW (x J).
+    # Roll / pitch 240 and 32 (were 80, 16): pushing through the arm, a change of thrust is a
+    # body torque about the tool tip (lever ~0.38 m at case 3) that the attitude loop's
+    # stiffness kR J turns into a roll error, and dF/dphi ~ 0.2 N/deg; at kR J = 0.56 N m/rad a
+    # 0.1 N thrust trim rolled the vehicle ~4 deg. 240 makes it 3x stiffer (free-flight
+    # bandwidth ~15 rad/s, damping ratio ~1; the rate loop's 32 rad/s stays under the 40-80
+    # rad/s motor lag), and pinned at the tip (inertia ~31x) the roll pivot rings at 2.8 rad/s
+    # instead of 1.6. Yaw unchanged (the rotors' yaw authority is small).
     att_k_r: tuple[float, float, float] = _p(
-        [80.0, 80.0, 20.0], "1/s^2", 0.0, 5000.0, "attitude error gain (scaled by J)", length=3
+        [240.0, 240.0, 20.0], "1/s^2", 0.0, 5000.0, "attitude error gain (scaled by J)", length=3
     )
     att_k_w: tuple[float, float, float] = _p(
-        [16.0, 16.0, 8.0], "1/s", 0.0, 500.0, "angular rate error gain (scaled by J)", length=3
+        [32.0, 32.0, 8.0], "1/s", 0.0, 500.0, "angular rate error gain (scaled by J)", length=3
+    )
+    # The attitude integral k_I = ratio kW kR (per axis, scaled by J). The loop
+    # j s^3 + kW s^2 + kR s + kI is stable only for kI < kW kR / j, j the ratio of the true to
+    # the modelled inertia; pinned at the tool tip j = (J + m_t r^2) / J ~ 31 about roll for
+    # the 0.5 m arm (~16 about yaw), so 0.03 was at the edge (the +-0.5 deg, 4 s roll wander of
+    # case 3); 0.01 keeps a 3x margin at an integral time 1 / (ratio kW) ~ 3 s.
+    att_k_i_ratio: float = _p(
+        0.01, "", 0.0, 1.0, "attitude integral gain as a fraction of kW kR (per axis)"
     )
     rate_max_dps: float = _p(360.0, "deg/s", 10.0, 3600.0, "body rate limit")
     tilt_max_deg: float = _p(45.0, "deg", 5.0, 89.0, "tilt limit of position / velocity control")
@@ -410,6 +425,15 @@ class CompanionConfig:
         2.0, "1/s^2", 0.0, 50.0, "horizontal position gain (tilt per metre, free flight)"
     )
     xy_kd: float = _p(2.5, "1/s", 0.0, 50.0, "horizontal velocity gain (free flight)")
+    # In the force-loop phases the tip is held by the surface (friction), so the altitude PD
+    # there holds nothing but injects the altitude estimate's error (GPS/baro fusion: +-2 cm
+    # over seconds = +-0.12 N of thrust at z_kp 6, 7 % of case 3's force, seen as a 4 s force
+    # wander identical for any attitude gains). A third of it stays: without friction
+    # (surface.friction 0) it holds the tangential position (1 N/m let the vehicle slide off).
+    z_kp_contact: float = _p(
+        2.0, "N/m", 0.0, 100.0, "altitude P gain in contact (the surface holds the tip)"
+    )
+    z_kd_contact: float = _p(2.0, "N s/m", 0.0, 100.0, "altitude D gain in contact")
     force_kp: float = _p(0.5, "", 0.0, 20.0, "force loop K_pf")
     force_kd: float = _p(0.02, "s", 0.0, 5.0, "force loop K_df")
     force_ki: float = _p(1.5, "1/s", 0.0, 50.0, "force loop K_if")

@@ -77,10 +77,11 @@ __all__ = [
 
 E3 = np.array([0.0, 0.0, 1.0])
 
-#: The approach reference goes this far past the planned contact along n (m): enough that the
-#: position loop pushes the tool on with several times the contact threshold
-#: (m_t xy_kp 0.15 m ~ 0.23 N, plus the damping term at the approach speed).
-APPROACH_OVERSHOOT_M = 0.15
+#: The approach reference goes this far past the planned contact along n (m). Once the tool
+#: stops on the surface the reference keeps going and the position loop pushes with
+#: m_t xy_kp d: at d = 0.15 m only ~0.23 N, under the 0.3 N contact threshold (a contact on
+#: the vertical wall was never detected); 0.3 m gives ~0.46 N, 1.5x the threshold.
+APPROACH_OVERSHOOT_M = 0.3
 CLIMB_SPEED_M_S = 0.5
 TRANSIT_SPEED_M_S = 0.4
 LAND_SPEED_M_S = 0.4
@@ -109,6 +110,12 @@ Z_INTEGRATOR_LIMIT_N = 2.0
 #: ~1.4 m/s^2, far more than the pivot needs, and keeps the out-of-plane thrust well inside
 #: the tip's friction cone (tan 8 deg T ~ 1 N at mu f_n ~ 1 N only transiently).
 CONTACT_PITCH_MAX_RAD = math.radians(8.0)
+#: Integral of the CoG hold along the heading in contact (1/s^3) and its bound (m/s^2): the
+#: autopilot's attitude loop leaves a steady pitch error pinned at the tip (its integral is slow
+#: there), so a P-only hold drifts ~0.1 m, i.e. ~10 deg of yaw about the tip; on an inclined
+#: surface that turns the arm ~0.9 x 10 deg away from the normal and moves the force.
+CONTACT_X_KI = 1.0
+CONTACT_X_I_LIMIT = 1.0
 
 
 class Phase(StrEnum):
@@ -303,6 +310,7 @@ class Mission:
         self._pid = ForcePidState()
         self._z_contact = 0.0
         self._p_contact = np.zeros(3)
+        self._x_int = 0.0
         self._roll_start = 0.0
         self._last_roll = 0.0
         self._over = 0
@@ -385,7 +393,7 @@ class Mission:
         )
         return T, roll, pitch
 
-    def _yaw_pitch_in_contact(self, tel: Telemetry) -> tuple[float, float]:
+    def _yaw_pitch_in_contact(self, tel: Telemetry, dt: float) -> tuple[float, float]:
         """(yaw, pitch) while in contact: yaw follows the vehicle, pitch holds the CoG.
 
         Pinned at the tool tip, a rotation about the tip's vertical axis moves neither the
@@ -409,13 +417,21 @@ class Mission:
         e = self._p_contact - tel.pos_w
         e_h = hx * float(e[0]) + hy * float(e[1])
         v_h = hx * float(tel.vel_w[0]) + hy * float(tel.vel_w[1])
-        a_h = self.c.xy_kp * e_h - self.c.xy_kd * v_h
+        if dt > 0.0:
+            self._x_int = min(
+                CONTACT_X_I_LIMIT, max(-CONTACT_X_I_LIMIT, self._x_int + CONTACT_X_KI * e_h * dt)
+            )
+        a_h = self.c.xy_kp * e_h - self.c.xy_kd * v_h + self._x_int
         pitch = math.atan2(a_h, self.g)
         pitch = min(CONTACT_PITCH_MAX_RAD, max(-CONTACT_PITCH_MAX_RAD, pitch))
         return yaw, pitch
 
     def _contact_thrust(self, tel: Telemetry, ff_fraction: float) -> float:
+        """T_1 with the latched contact altitude and the contact
+        altitude gains (``companion.z_kp_contact``: the surface holds the tip there, and the
+        full altitude PD would only feed the altitude estimate's error into the force)."""
         c = self.c
+        kp, kd = (c.z_kp_contact, c.z_kd_contact) if self.phase in IN_CONTACT else (c.z_kp, c.z_kd)
         return thrust_interaction_ff(
             float(tel.pos_w[2]),
             float(tel.vel_w[2]),
@@ -426,8 +442,8 @@ class Mission:
             self.m_b,
             self.m_t,
             self.g,
-            c.z_kp,
-            c.z_kd,
+            kp,
+            kd,
             ff_fraction * self.plan.force_n,
             abs(self.plan.beta_rad),
         ) + self._zint.value_n / tilt_factor(tel.R_W_B)
@@ -577,6 +593,7 @@ class Mission:
             if self._over >= CONTACT_SAMPLES:
                 self._z_contact = float(tel.pos_w[2])
                 self._p_contact = tel.pos_w.copy()
+                self._x_int = 0.0
                 self._roll_start = self._last_roll
                 self._pid = ForcePidState()
                 self.contact_t_us = t
@@ -633,7 +650,7 @@ class Mission:
         t = tel.t_us
         ph = self.phase
         c = self.c
-        yaw, pitch = self._yaw_pitch_in_contact(tel)
+        yaw, pitch = self._yaw_pitch_in_contact(tel, dt)
         if ph is Phase.CONTACT:
             s = min(1.0, self._elapsed(t) / (ROLL_RAMP_S * 1e6))
             roll = self._roll_start + s * (self.plan.roll_rad - self._roll_start)
