@@ -143,6 +143,7 @@ class Autopilot:
         self.companion_stamp_ms = -1
         self.companion_active = False
         self.companion_timeouts = 0
+        self._counter_base: dict[str, dict[str, int]] = {}
         # estimator error against truth (report only)
         self.truth_q: tuple[float, float, float, float] | None = None
         self.truth_pos: list[float] | None = None
@@ -540,8 +541,9 @@ class Autopilot:
             self._last_counters_us = t
             for srv in self.servers:
                 # one series per counter (autopilot/link/<link>/<counter>), plottable as is
+                base = self._counter_base.get(srv.name, {})
                 for name, value in srv.link.counters.as_dict().items():
-                    tap.log(t, f"autopilot/link/{srv.name}/{name}", value)
+                    tap.log(t, f"autopilot/link/{srv.name}/{name}", value - base.get(name, 0))
 
     def estimator_report(self) -> tuple[float, float, int]:
         """(attitude RMS deg, position RMS m, samples) over the armed time, against truth."""
@@ -630,6 +632,9 @@ class Autopilot:
                 next_send = now + 0.5
             srv.service(min(0.1, deadline - now))
         self.companion_active = True
+        # Counted from here on (sim time 0): the rendezvous re-sends depend on the wall clock,
+        # the records should not.
+        self._counter_base = {sv.name: sv.link.counters.as_dict() for sv in self.servers}
         return True
 
     def _wait_companion(self, stamp_ms: int) -> None:
