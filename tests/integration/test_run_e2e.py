@@ -18,6 +18,7 @@ import pytest
 
 from firmware_interface.scenario import load_case
 from udt_sitl.launcher import apply_overrides, run
+from udt_sitl.summary import json_safe
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -72,9 +73,11 @@ def test_same_seed_same_run(tmp_path: Path) -> None:
     a = run(s, tmp_path / "a", record=False).summary
     b = run(s, tmp_path / "b", record=False).summary
     skip = {"wall_time_s", "rtf", "recording", "returncodes"}
-    assert {k: v for k, v in a.items() if k not in skip} == {
-        k: v for k, v in b.items() if k not in skip
-    }
+    # Compared in their JSON form: NaN (a quantity a run did not reach) equals itself there.
+    same_a = json.dumps(json_safe({k: v for k, v in a.items() if k not in skip}), sort_keys=True)
+    same_b = json.dumps(json_safe({k: v for k, v in b.items() if k not in skip}), sort_keys=True)
+    assert same_a == same_b
+    assert a["mission_ok"] and a["force_true_ss_n"] is not None
 
 
 def test_infeasible_pose_refused_before_flight(tmp_path: Path) -> None:
