@@ -385,8 +385,10 @@ class AutopilotConfig:
         "",
         desc="hold each control period until the companion answered (set by the launcher)",
     )
+    # Well below run.lockstep_timeout_s: when the companion dies the autopilot must give up on
+    # it (and fly its failsafe) before the plant gives up on the autopilot.
     companion_timeout_s: float = _p(
-        2.0, "s", 0.01, 60.0, "wall-clock wait for the companion before going on"
+        0.5, "s", 0.01, 60.0, "wall-clock wait for the companion before going on"
     )
 
 
@@ -425,15 +427,16 @@ class CompanionConfig:
         2.0, "1/s^2", 0.0, 50.0, "horizontal position gain (tilt per metre, free flight)"
     )
     xy_kd: float = _p(2.5, "1/s", 0.0, 50.0, "horizontal velocity gain (free flight)")
-    # In the force-loop phases the tip is held by the surface (friction), so the altitude PD
-    # there holds nothing but injects the altitude estimate's error (GPS/baro fusion: +-2 cm
-    # over seconds = +-0.12 N of thrust at z_kp 6, 7 % of case 3's force, seen as a 4 s force
-    # wander identical for any attitude gains). A third of it stays: without friction
-    # (surface.friction 0) it holds the tangential position (1 N/m let the vehicle slide off).
+    # In contact the tip is held by the surface (friction), so an altitude P term there holds
+    # nothing but injects the altitude estimate's error (GPS/baro fusion: +-2 cm over seconds =
+    # +-0.12 N of thrust at z_kp 6, 7 % of case 3's force and more under a shallow ceiling,
+    # where the force takes the whole thrust change: a 4 s force wander identical for any
+    # attitude gains). Only damping stays. On a frictionless surface (surface.friction 0) the
+    # altitude loop must hold the tangential position: set these to z_kp / z_kd there.
     z_kp_contact: float = _p(
-        2.0, "N/m", 0.0, 100.0, "altitude P gain in contact (the surface holds the tip)"
+        0.0, "N/m", 0.0, 100.0, "altitude P gain in contact (the surface holds the tip)"
     )
-    z_kd_contact: float = _p(2.0, "N s/m", 0.0, 100.0, "altitude D gain in contact")
+    z_kd_contact: float = _p(1.0, "N s/m", 0.0, 100.0, "altitude D gain in contact")
     force_kp: float = _p(0.5, "", 0.0, 20.0, "force loop K_pf")
     force_kd: float = _p(0.02, "s", 0.0, 5.0, "force loop K_df")
     force_ki: float = _p(1.5, "1/s", 0.0, 50.0, "force loop K_if")
@@ -481,7 +484,7 @@ class RunConfig:
     offboard_port: int = _p(14540, "", 1, 65535, "offboard UDP port (companion listens)")
     gcs_port: int = _p(14550, "", 1, 65535, "GCS UDP port")
     lockstep_timeout_s: float = _p(
-        2.0, "s", 0.01, 600.0, "wall-clock wait for an autopilot answer before the plant stops"
+        3.0, "s", 0.01, 600.0, "wall-clock wait for an autopilot answer before the plant stops"
     )
     speed: float = _p(1.0, "", 0.01, 1000.0, "real-time speed factor when paced")
     lockstep: bool = _p(True, "", desc="unpaced lockstep (as fast as the programs allow)")
@@ -652,6 +655,13 @@ def _validate(s: Scenario) -> Scenario:
             "companion.control_rate_hz",
             s.companion.control_rate_hz,
             f"must divide sensors.imu_rate_hz = {s.sensors.imu_rate_hz} (one setpoint every N ticks)",
+        )
+    if s.autopilot.companion_timeout_s >= s.run.lockstep_timeout_s:
+        raise ScenarioError(
+            "autopilot.companion_timeout_s",
+            s.autopilot.companion_timeout_s,
+            f"must be below run.lockstep_timeout_s = {s.run.lockstep_timeout_s} (the autopilot gives up "
+            "on a dead companion before the plant gives up on the autopilot)",
         )
     if s.arm.cog_m > s.arm.length_m:
         raise ScenarioError(
