@@ -119,6 +119,13 @@ try:  # the same C implementation pymavlink uses when present
 
 except ImportError:  # pragma: no cover - fastcrc ships with pymavlink's usual installs
     crc16_mcrf4xx = _crc_binascii
+    _mcrf4xx = _crc_binascii  # type: ignore[assignment]
+
+#: The CRC for the packer's hot path: the C function itself when fastcrc is there (no wrapper
+#: call per frame; it returns an int already).
+_crc = _mcrf4xx
+#: CRC-extra byte per message id, filled on first use.
+_CRC_EXTRA_BYTES: dict[int, bytes] = {}
 
 
 # ---- message layouts from pymavlink's generated dialect -------------------------------------
@@ -167,6 +174,7 @@ _L_ACT = _BY_NAME["HIL_ACTUATOR_CONTROLS"]
 _L_NVF = _BY_NAME["NAMED_VALUE_FLOAT"]
 
 _HDR_V2 = struct.Struct("<BBBBBBBHB")
+_HDR_V2_NO_MAGIC = struct.Struct("<BBBBBBHB")  # the same header after the magic byte
 
 
 class MavlinkPacker:
@@ -179,17 +187,26 @@ class MavlinkPacker:
 
     # -- the generic path (any common-dialect message) --
     def frame(self, layout: _Layout, payload: bytes) -> bytes:
-        """Frame one payload (full length): MAVLink 2 trailing-zero truncation, header, CRC."""
-        plen = len(payload)
-        while plen > 1 and payload[plen - 1] == 0:
-            plen -= 1
+        """Frame one payload (full length): MAVLink 2 trailing-zero truncation, header, CRC.
+
+        Hot (every plant tick, both ends): rstrip in C instead of a byte loop, the header
+        packed without the magic byte, the CRC-extra byte cached per message id."""
+        plen = len(payload.rstrip(b"\x00")) or 1
+        if plen < len(payload):
+            payload = payload[:plen]
         msgid = layout.msgid
-        hdr = _HDR_V2.pack(
-            _MAGIC_V2, plen, 0, 0, self.seq, self.sysid, self.compid, msgid & 0xFFFF, msgid >> 16
+        seq = self.seq
+        self.seq = (seq + 1) & 0xFF
+        body = (
+            _HDR_V2_NO_MAGIC.pack(
+                plen, 0, 0, seq, self.sysid, self.compid, msgid & 0xFFFF, msgid >> 16
+            )
+            + payload
         )
-        self.seq = (self.seq + 1) & 0xFF
-        body = hdr[1:] + payload[:plen]
-        crc = crc16_mcrf4xx(bytes((layout.crc_extra,)), crc16_mcrf4xx(body))
+        extra = _CRC_EXTRA_BYTES.get(msgid)
+        if extra is None:
+            extra = _CRC_EXTRA_BYTES[msgid] = bytes((layout.crc_extra,))
+        crc = _crc(extra, _crc(body, 0xFFFF))
         return b"\xfd" + body + crc.to_bytes(2, "little")
 
     def pack(self, name: str, **fields: Any) -> bytes:
@@ -412,8 +429,14 @@ class FrameParser:
         self.unknown_msgid = 0
 
     def feed(self, data: bytes) -> list[Frame]:
-        buf = self._buf
-        buf += data
+        # With nothing left over (the lockstep case: one whole answer per read) the frames are
+        # read from data itself, without copying it into the buffer and out again.
+        buf: bytes | bytearray
+        if self._buf:
+            buf = self._buf
+            buf += data
+        else:
+            buf = data
         out: list[Frame] = []
         i = 0
         n = len(buf)
@@ -445,14 +468,17 @@ class FrameParser:
                 # no trustworthy length: resynchronise on the next byte
                 self.garbage_bytes += 1
                 i += 1
-        del buf[:i]
+        if buf is self._buf:
+            del buf[:i]
+        elif i < n:
+            self._buf = bytearray(buf[i:])
         return out
 
 
 _OK, _NOT_MAGIC, _INCOMPLETE, _BAD_CRC, _UNKNOWN = range(5)
 
 
-def _try_frame(buf: bytearray, i: int) -> tuple[int, Frame | None, int]:
+def _try_frame(buf: bytes | bytearray, i: int) -> tuple[int, Frame | None, int]:
     n = len(buf)
     magic = buf[i]
     if magic == _MAGIC_V2:
@@ -482,7 +508,10 @@ def _try_frame(buf: bytearray, i: int) -> tuple[int, Frame | None, int]:
     if lay is None:
         # no CRC_EXTRA to check it with: a frame cannot be told from noise
         return _UNKNOWN, None, 0
-    crc = crc16_mcrf4xx(bytes((lay.crc_extra,)), crc16_mcrf4xx(bytes(buf[i + 1 : body_end])))
+    extra = _CRC_EXTRA_BYTES.get(msgid)
+    if extra is None:
+        extra = _CRC_EXTRA_BYTES[msgid] = bytes((lay.crc_extra,))
+    crc = _crc(extra, _crc(buf[i + 1 : body_end], 0xFFFF))
     if crc != (buf[body_end] | (buf[body_end + 1] << 8)):
         return _BAD_CRC, None, 0
     payload = bytes(buf[pl_start:body_end])
@@ -494,7 +523,7 @@ def _try_frame(buf: bytearray, i: int) -> tuple[int, Frame | None, int]:
     return _OK, Frame(msgid, sysid, compid, payload), total
 
 
-def _later_valid_frame(buf: bytearray, start: int) -> int:
+def _later_valid_frame(buf: bytes | bytearray, start: int) -> int:
     j = _next_magic(buf, start)
     while j < len(buf):
         if _try_frame(buf, j)[0] == _OK:
@@ -503,7 +532,7 @@ def _later_valid_frame(buf: bytearray, start: int) -> int:
     return -1
 
 
-def _next_magic(buf: bytearray, start: int) -> int:
+def _next_magic(buf: bytes | bytearray, start: int) -> int:
     a = buf.find(b"\xfd", start)
     b = buf.find(b"\xfe", start)
     cands = [x for x in (a, b) if x >= 0]

@@ -183,3 +183,23 @@ def test_generic_pack_matches_pymavlink_for_odometry() -> None:
     ).pack(m)
     assert ours == ref
     assert struct.unpack("<Q", FrameParser().feed(ours)[0].payload[:8])[0] == 9
+
+
+@settings(max_examples=60, deadline=None)
+@given(cuts=st.lists(st.integers(min_value=0, max_value=400), max_size=8))
+def test_parser_frames_do_not_depend_on_segmentation(cuts: list[int]) -> None:
+    # feed() reads a whole-frame read without copying it into its buffer (the lockstep case)
+    # and buffers only leftovers: any segmentation of one stream gives the same frames.
+    p = MavlinkPacker(1, 1)
+    frames_in = [p.hil_actuator_controls(t, [0.25] * 16, 129, 1) for t in range(1, 6)]
+    stream = frames_in[0] + b"\x00\xfd" + b"".join(frames_in[1:3]) + b"junk" + frames_in[3]
+    stream += frames_in[4]
+    whole = FrameParser().feed(stream)
+    parser = FrameParser()
+    parts: list = []
+    k = 0
+    for c in [*sorted({min(c, len(stream)) for c in cuts}), len(stream)]:
+        parts += parser.feed(stream[k:c])
+        k = c
+    assert parts == whole
+    assert [decode_hil_actuator_controls(f.payload).time_usec for f in whole] == [1, 2, 3, 4, 5]
