@@ -656,13 +656,6 @@ def _validate(s: Scenario) -> Scenario:
             s.companion.control_rate_hz,
             f"must divide sensors.imu_rate_hz = {s.sensors.imu_rate_hz} (one setpoint every N ticks)",
         )
-    if s.autopilot.companion_timeout_s >= s.run.lockstep_timeout_s:
-        raise ScenarioError(
-            "autopilot.companion_timeout_s",
-            s.autopilot.companion_timeout_s,
-            f"must be below run.lockstep_timeout_s = {s.run.lockstep_timeout_s} (the autopilot gives up "
-            "on a dead companion before the plant gives up on the autopilot)",
-        )
     if s.arm.cog_m > s.arm.length_m:
         raise ScenarioError(
             "arm.cog_m", s.arm.cog_m, f"must not exceed arm.length_m = {s.arm.length_m}"

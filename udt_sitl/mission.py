@@ -110,12 +110,11 @@ Z_INTEGRATOR_LIMIT_N = 2.0
 #: ~1.4 m/s^2, far more than the pivot needs, and keeps the out-of-plane thrust well inside
 #: the tip's friction cone (tan 8 deg T ~ 1 N at mu f_n ~ 1 N only transiently).
 CONTACT_PITCH_MAX_RAD = math.radians(8.0)
-#: Integral of the CoG hold along the heading in contact (1/s^3) and its bound (m/s^2): the
-#: autopilot's attitude loop leaves a steady pitch error pinned at the tip (its integral is slow
-#: there), so a P-only hold drifts ~0.1 m, i.e. ~10 deg of yaw about the tip; on an inclined
-#: surface that turns the arm ~0.9 x 10 deg away from the normal and moves the force.
-CONTACT_X_KI = 1.0
-CONTACT_X_I_LIMIT = 1.0
+#: No integral on that hold: its sign depends on the geometry. On a wall (tip beside the CoG) a
+#: force along the heading swings the CoG about the tip's vertical axis the same way; under a
+#: ceiling (tip above) the commanded pitch itself swings the pinned CoG the other way
+#: (x = -L theta), so an integral winds up (seen for beta = +20 deg as a 20 deg yaw drift). The
+#: P-only hold is stable in both (static loop gain L xy_kp / g ~ 0.1 there).
 
 
 class Phase(StrEnum):
@@ -310,7 +309,6 @@ class Mission:
         self._pid = ForcePidState()
         self._z_contact = 0.0
         self._p_contact = np.zeros(3)
-        self._x_int = 0.0
         self._roll_start = 0.0
         self._last_roll = 0.0
         self._over = 0
@@ -393,7 +391,7 @@ class Mission:
         )
         return T, roll, pitch
 
-    def _yaw_pitch_in_contact(self, tel: Telemetry, dt: float) -> tuple[float, float]:
+    def _yaw_pitch_in_contact(self, tel: Telemetry) -> tuple[float, float]:
         """(yaw, pitch) while in contact: yaw follows the vehicle, pitch holds the CoG.
 
         Pinned at the tool tip, a rotation about the tip's vertical axis moves neither the
@@ -417,11 +415,7 @@ class Mission:
         e = self._p_contact - tel.pos_w
         e_h = hx * float(e[0]) + hy * float(e[1])
         v_h = hx * float(tel.vel_w[0]) + hy * float(tel.vel_w[1])
-        if dt > 0.0:
-            self._x_int = min(
-                CONTACT_X_I_LIMIT, max(-CONTACT_X_I_LIMIT, self._x_int + CONTACT_X_KI * e_h * dt)
-            )
-        a_h = self.c.xy_kp * e_h - self.c.xy_kd * v_h + self._x_int
+        a_h = self.c.xy_kp * e_h - self.c.xy_kd * v_h
         pitch = math.atan2(a_h, self.g)
         pitch = min(CONTACT_PITCH_MAX_RAD, max(-CONTACT_PITCH_MAX_RAD, pitch))
         return yaw, pitch
@@ -593,7 +587,6 @@ class Mission:
             if self._over >= CONTACT_SAMPLES:
                 self._z_contact = float(tel.pos_w[2])
                 self._p_contact = tel.pos_w.copy()
-                self._x_int = 0.0
                 self._roll_start = self._last_roll
                 self._pid = ForcePidState()
                 self.contact_t_us = t
@@ -650,7 +643,7 @@ class Mission:
         t = tel.t_us
         ph = self.phase
         c = self.c
-        yaw, pitch = self._yaw_pitch_in_contact(tel, dt)
+        yaw, pitch = self._yaw_pitch_in_contact(tel)
         if ph is Phase.CONTACT:
             s = min(1.0, self._elapsed(t) / (ROLL_RAMP_S * 1e6))
             roll = self._roll_start + s * (self.plan.roll_rad - self._roll_start)

@@ -22,6 +22,16 @@ from udt_sitl.observer import rot_x
 E3 = np.array([0.0, 0.0, 1.0])
 
 
+#: The toy world's contact is a normal spring without friction, so (as the scenario documents
+#: for surface.friction 0) the altitude loop must hold the tangential position in contact:
+#: the contact altitude gains are the free-flight ones.
+FRICTIONLESS = {
+    "surface.friction": 0.0,
+    "companion.z_kp_contact": 6.0,
+    "companion.z_kd_contact": 4.0,
+}
+
+
 class ToyWorld:
     """Point-mass vehicle + rigid arm + spring-damper surface (mu = 0), 4 ms steps."""
 
@@ -135,7 +145,7 @@ def phases(log) -> list[str]:
 
 @pytest.mark.parametrize("case", [3, 1])
 def test_toy_mission_reaches_done_with_model_force(case: int) -> None:
-    s = load_case(case).override({"surface.friction": 0.0})
+    s = load_case(case).override({**FRICTIONLESS})
     mission, world, log, hold_f = fly(s)
     assert mission.phase is Phase.DONE, log
     assert phases(log) == [
@@ -171,9 +181,7 @@ def test_toy_mission_reaches_done_with_model_force(case: int) -> None:
 
 
 def test_positive_beta_mission() -> None:
-    s = load_case(3).override(
-        {"surface.beta_deg": 60.0, "mission.roll_deg": 10.0, "surface.friction": 0.0}
-    )
+    s = load_case(3).override({**FRICTIONLESS, "surface.beta_deg": 60.0, "mission.roll_deg": 10.0})
     mission, world, log, hold_f = fly(s)
     assert mission.phase is Phase.DONE, log
     assert world.alpha_cmd > 0.0
@@ -196,7 +204,7 @@ def test_no_contact_aborts_and_lands() -> None:
 
 
 def test_force_over_limit_aborts() -> None:
-    s = load_case(3).override({"surface.friction": 0.0, "mission.force_limit_n": 1.0})
+    s = load_case(3).override({**FRICTIONLESS, "mission.force_limit_n": 1.0})
     mission, _, log, _ = fly(s)
     assert mission.phase is Phase.ABORTED
     assert "over the limit" in mission.abort_reason
@@ -204,7 +212,7 @@ def test_force_over_limit_aborts() -> None:
 
 
 def test_link_lost_aborts() -> None:
-    s = load_case(3).override({"surface.friction": 0.0})
+    s = load_case(3).override({**FRICTIONLESS})
 
     def cut(world: ToyWorld, tel: Telemetry, mission: Mission) -> None:
         if world.t_us > 20_000_000:
@@ -215,7 +223,7 @@ def test_link_lost_aborts() -> None:
 
 
 def test_diverged_estimate_aborts() -> None:
-    s = load_case(3).override({"surface.friction": 0.0})
+    s = load_case(3).override({**FRICTIONLESS})
 
     def nan(world: ToyWorld, tel: Telemetry, mission: Mission) -> None:
         if world.t_us > 15_000_000:
@@ -227,7 +235,7 @@ def test_diverged_estimate_aborts() -> None:
 
 
 def test_contact_lost_in_hold_aborts() -> None:
-    s = load_case(3).override({"surface.friction": 0.0})
+    s = load_case(3).override({**FRICTIONLESS})
 
     def vanish(world: ToyWorld, tel: Telemetry, mission: Mission) -> None:
         # The estimate drops to zero once the mission holds (tool slipped off the surface).
@@ -280,7 +288,7 @@ def test_plan_geometry_tip_on_surface() -> None:
 def test_single_impact_sample_does_not_abort() -> None:
     # A rigid impact shows as one IMU sample of ~30 N (m v / one 4 ms plant tick): not an
     # over-force. Three samples in a row are (test_force_over_limit_aborts).
-    s = load_case(3).override({"surface.friction": 0.0})
+    s = load_case(3).override({**FRICTIONLESS})
     state = {"n": 0}
 
     def spike(world: ToyWorld, tel: Telemetry, mission: Mission) -> None:
@@ -295,7 +303,7 @@ def test_single_impact_sample_does_not_abort() -> None:
 
 def test_slide_off_aborts() -> None:
     # The body drifts 0.3 m along the surface while holding (telemetry offset): abort, retreat.
-    s = load_case(3).override({"surface.friction": 0.0})
+    s = load_case(3).override({**FRICTIONLESS})
 
     def slide(world: ToyWorld, tel: Telemetry, mission: Mission) -> None:
         if mission.phase is Phase.HOLD:
