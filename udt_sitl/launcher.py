@@ -473,6 +473,13 @@ def run(
 ) -> RunResult:
     """One whole run; refuses an infeasible pose before anything starts (ModelError)."""
     pose = desired_pose(scenario)  # raises before flight
+    if not realtime and scenario.autopilot.companion_timeout_s >= scenario.run.lockstep_timeout_s:
+        raise ScenarioError(
+            "autopilot.companion_timeout_s",
+            scenario.autopilot.companion_timeout_s,
+            f"must be below run.lockstep_timeout_s = {scenario.run.lockstep_timeout_s} in full lockstep "
+            "(the autopilot gives up on a dead companion before the plant gives up on the autopilot)",
+        )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rrd = out / "recording.rrd"

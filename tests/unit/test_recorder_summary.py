@@ -138,3 +138,13 @@ def test_recording_read_back(tmp_path: Path) -> None:
     assert f.size == 1000 and f.max() == pytest.approx(
         float(desired_pose(load_case(3)).force_n), rel=1e-12
     )
+
+
+def test_launcher_refuses_timeouts_in_the_wrong_order(tmp_path: Path) -> None:
+    from firmware_interface.scenario import ScenarioError
+    from udt_sitl.launcher import run
+
+    s = load_case(3).override({"autopilot.companion_timeout_s": 4.0, "run.lockstep_timeout_s": 3.0})
+    with pytest.raises(ScenarioError, match=r"must be below run\.lockstep_timeout_s"):
+        run(s, tmp_path / "x", record=False)
+    assert not (tmp_path / "x" / "plant.jsonl").exists()  # refused before anything started

@@ -63,7 +63,6 @@ def test_bad_case_number() -> None:
         ("[mission]\nroll_deg = -10.0\nforce_n = 2.0\n", r"not both"),
         ("[sensors]\nnoise = 1\n", r"sensors.noise = 1 .*true or false"),
         ("base = 'case9'\n", r"no such named scenario"),
-        ("[autopilot]\ncompanion_timeout_s = 5.0\n", r"must be below run.lockstep_timeout_s"),
     ],
 )
 def test_bad_values_are_named_with_their_range(tmp_path: Path, doc: str, words: str) -> None:
