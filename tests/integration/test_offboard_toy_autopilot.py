@@ -205,9 +205,16 @@ class ToyAutopilot:
 
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
 def test_node_flies_toy_mission_in_lockstep(tmp_path: Path, flavour: str) -> None:
-    s = load_case(3).override({"surface.friction": 0.0})
+    # The toy surface has no friction: in contact the altitude loop must hold the tangential
+    # position, so the contact altitude gains are the free-flight ones (scenario.py).
+    s = load_case(3).override(
+        {"surface.friction": 0.0, "companion.z_kp_contact": 6.0, "companion.z_kd_contact": 4.0}
+    )
     scen = tmp_path / "s.toml"
-    scen.write_text('base = "case3"\n[surface]\nfriction = 0.0\n')
+    scen.write_text(
+        'base = "case3"\n[surface]\nfriction = 0.0\n'
+        "[companion]\nz_kp_contact = 6.0\nz_kd_contact = 4.0\n"
+    )
     port = free_udp_port()
     rec, summ = tmp_path / "companion.jsonl", tmp_path / "companion.json"
     argv = [sys.executable, "-m", "udt_sitl.offboard", "--connect", f"udpin:127.0.0.1:{port}"]
