@@ -178,6 +178,7 @@ class Stack:
         cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
         if (pin if pin is not None else not realtime) and len(cpus) > 1:
             self.pin_cpu = cpus[-1]
+        self.pinned = False
         self.events: queue.Queue[tuple[str, str]] = queue.Queue()
         self.files = {
             "plant": self.out / "plant.jsonl",
@@ -217,11 +218,19 @@ class Stack:
             start_new_session=True,
         )
         self.programs[name] = prog
-        if self.pin_cpu is not None:
-            with contextlib.suppress(OSError):
-                os.sched_setaffinity(prog.proc.pid, {self.pin_cpu})
         threading.Thread(target=self._reader, args=(prog,), daemon=True).start()
         return prog
+
+    def pin_now(self) -> None:
+        """Pin the three programs to one core, once they are past their start-up (imports and
+        PyBullet loading overlap on all cores; the lockstep chain then shares one)."""
+        if self.pin_cpu is None or self.pinned:
+            return
+        self.pinned = True
+        for prog in self.programs.values():
+            if prog.proc is not None and prog.proc.poll() is None:
+                with contextlib.suppress(OSError):
+                    os.sched_setaffinity(prog.proc.pid, {self.pin_cpu})
 
     def _reader(self, prog: Program) -> None:
         assert prog.proc is not None and prog.proc.stdout is not None
@@ -356,7 +365,7 @@ class Stack:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             try:
-                src, line = self.events.get(timeout=0.25)
+                src, line = self.events.get(timeout=0.05)
             except queue.Empty:
                 src, line = "", ""
             if line:
@@ -501,6 +510,8 @@ def run(
     records: list[dict[str, Any]] = []
     phase = ["START"]
     last_progress = [0.0]
+    last_flush = [0.0]
+    t_first_sim: list[float | None] = [None]  # wall clock when sim time was first seen running
     t_wall0 = time.monotonic()
 
     def pump() -> None:
@@ -511,6 +522,9 @@ def run(
             records.extend(new)
             if recorder is not None:
                 recorder.add(new)
+            if t_first_sim[0] is None and any(r.get("t", 0) > 0 for r in new):
+                t_first_sim[0] = time.monotonic()
+                stack.pin_now()  # sim time runs: every program is past its start-up
             for r in new:
                 if r.get("p") == "companion/phase":
                     phase[0] = str(r.get("s"))
@@ -525,8 +539,9 @@ def run(
             progress(
                 f"phase {phase[0]:<14} sim {t_sim:6.1f} s  wall {wall:6.1f} s  rtf {t_sim / wall if wall > 0 else 0:5.1f}x"
             )
-        if recorder is not None:
-            recorder.flush()
+        if recorder is not None and now - last_flush[0] >= 0.5:
+            last_flush[0] = now
+            recorder.flush()  # column batches twice a second: the viewer stays live
         stack.phase = phase[0]
         if during is not None:
             during(stack)
@@ -562,6 +577,12 @@ def run(
         recording=str(rrd) if record else "",
         mission_exit_ok=codes.get("companion") == 0,
     )
+    # Start-up (imports, PyBullet, the rendezvous) apart from the running loop: the launcher
+    # looks at the record files every 50 ms, so both are good to about that.
+    t_run0 = t_first_sim[0] if t_first_sim[0] is not None else t_wall0
+    summary["wall_startup_s"] = t_run0 - t_wall0
+    running = wall - (t_run0 - t_wall0)
+    summary["rtf_running"] = summary["sim_time_s"] / running if running > 0 else float("nan")
     summary["returncodes"] = codes
     summary["force_model_n"] = float(pose.force_n)
     (out / "summary.json").write_text(json.dumps(json_safe(summary), indent=2) + "\n")
@@ -641,6 +662,8 @@ SUMMARY_LINE_KEYS = (
     "sim_time_s",
     "wall_time_s",
     "rtf",
+    "rtf_running",
+    "wall_startup_s",
 )
 
 
