@@ -270,6 +270,13 @@ class PhysicsConfig:
     )
     gui: bool = _p(False, "", desc="PyBullet GUI instead of DIRECT")
     solver_iterations: int = _p(50, "", 1, 1000, "PyBullet solver iterations")
+    internal_substeps: bool = _p(
+        True,
+        "",
+        desc="one stepSimulation per advance, the engine doing the rate_hz steps itself "
+        "(rotor wrench = the mean over the advance); false = one Python call per physics step",
+        choices=("true", "false"),  # shown as its range (a bool is checked as a bool)
+    )
 
 
 @dataclass(frozen=True)

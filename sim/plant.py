@@ -23,6 +23,25 @@ second-order accurate in omega T and exact at constant attitude. This is not "di
 GPS-like velocity": it is the integrator's own velocity, contact impulses included, verified at
 rest ([0, 0, -g] FRD), in free fall (0) and at hover (``tests/unit/test_plant.py``).
 
+Internal substeps (``physics.internal_substeps``, default on; PHYSICS.md "System"). An advance
+of n physics steps is one ``stepSimulation`` call with the engine set to ``fixedTimeStep = n h``,
+``numSubSteps = n``: Bullet then runs n internal steps of h = 1 / rate_hz, each with its own
+collision detection, contact and joint-motor (servo) solve; gravity and the external forces
+applied before the call act in every internal step and are cleared after the last (checked
+against n separate steps in ``tests/unit/test_plant.py``: bit-identical for gravity and a
+world-frame wrench). What changes is the rotor wrench: it is held over the advance at the mean
+of the n per-step values of the first-order lag (same impulse as n separate steps, so the
+velocity at the end of the period agrees to first order; with tau_up 12.5 ms and 4 ms periods
+the force ramp inside a period moves the position by < 1e-6 m per period). A body-frame force
+is turned into W once per call, at the period's first attitude, so it is pre-rotated by half the
+period's attitude change (omega_b (n - 1) h / 2) to act at the mean attitude of the n steps, as
+n separate steps would. The truth and sensors are read once per period either way, and the
+contact wrench is the last internal step's (the contact manifold after the call). Why: one
+Python-to-engine round trip per period instead of three per physics step (~135 us -> ~45 us per
+4 ms tick in air). Off: one call per physics step (the reference path). Bullet's fixed-step
+accumulator must consume exactly n h per call; a step count whose n h / n is not exact in
+binary (checked at set-up) falls back to n calls of one internal step.
+
 Time: ``time_us`` is the clock of the whole system (integer microseconds); nothing here reads
 the wall clock.
 """
@@ -142,6 +161,9 @@ class Plant:
         self._servo_range = math.radians(a.servo_range_deg)
         self._servo_rate = math.radians(a.servo_rate_max_dps)
         self._g = scenario.world.gravity_m_s2
+        self._internal = scenario.physics.internal_substeps
+        self._exact_n: dict[int, bool] = {}  # n -> Bullet's accumulator takes n h in n steps
+        self._engine_n = 0  # the engine's numSubSteps now (0 = variable step, load_world's)
         self._client = pb.connect(pb.GUI if gui else pb.DIRECT)
         if self._client < 0:
             raise PlantError("could not connect to a PyBullet physics server")
@@ -159,6 +181,9 @@ class Plant:
         self._body = self.ids.body
         self._arm = self.ids.arm_joint
         self._surface = self.ids.surface
+        self._engine_n = 0
+        if self._internal:
+            self._configure_engine(self.substeps if self._exact(self.substeps) else 1)
         self._idle = False
         self._set_idle(True)
         self._servo_target = math.nan
@@ -294,6 +319,29 @@ class Plant:
             physicsClientId=self._client,
         )
 
+    # ---- internal substeps ----
+    def _exact(self, n: int) -> bool:
+        """Does Bullet's fixed-step accumulator turn a call of n h into exactly n steps of h?
+
+        btDiscreteDynamicsWorld::stepSimulation(T, n, T / n) adds T to its local time, takes
+        int(local / (T / n)) steps and keeps the remainder. Starting from 0 (a fresh world), an
+        exact quotient n and a zero remainder keep it at 0 forever, for any mix of such n.
+        """
+        ok = self._exact_n.get(n)
+        if ok is None:
+            t = n * self.dt_s
+            f = t / n
+            ok = n >= 1 and int(t / f) == n and t - n * f == 0.0
+            self._exact_n[n] = ok
+        return ok
+
+    def _configure_engine(self, n: int) -> None:
+        """One stepSimulation = n internal steps of 1 / rate_hz (fixed-step mode, n >= 1)."""
+        pb.setPhysicsEngineParameter(
+            fixedTimeStep=n * self.dt_s, numSubSteps=n, physicsClientId=self._client
+        )
+        self._engine_n = n
+
     # ---- stepping ----
     def step(self, motor_cmd: Sequence[float], servo_cmd: float) -> None:
         """Apply the commands and advance one sensor period (``substeps`` physics steps)."""
@@ -336,14 +384,23 @@ class Plant:
             fx = c * (r[0] * vx + r[3] * vy + r[6] * vz)
             fy = c * (r[1] * vx + r[4] * vy + r[7] * vz)
             fzd = c * (r[2] * vx + r[5] * vy + r[8] * vz)
+        # k physics steps per stepSimulation call: all n (internal substeps) or one
+        k = 1
+        if self._internal:
+            k = n_steps if self._exact(n_steps) else 1
+            if k != self._engine_n:
+                self._configure_engine(k)
         if idle:
-            for _ in range(n_steps):
+            for _ in range(n_steps // k):
                 if fx or fy or fzd:
                     apply_force(body, -1, (fx, fy, fzd), origin, link_frame, cid)
                 step_sim(cid)
             self.steps += n_steps
             self.time_us = self.steps * self.dt_us
             self._update_truth(n_steps)
+            return
+        if k > 1:
+            self._advance_held(n_steps, fx, fy, fzd)
             return
         # physicsClientId passed positionally in this loop (cid is the client id): keyword
         # parsing costs ~0.4 us a call and this loop makes three calls per physics step
@@ -371,6 +428,61 @@ class Plant:
         self.steps += n_steps
         self.time_us = self.steps * self.dt_us
         self._update_truth(n_steps)
+
+    def _advance_held(self, n: int, fx: float, fy: float, fzd: float) -> None:
+        """n physics steps in one engine call: the rotor wrench held at its mean over them.
+
+        The lag runs per physics step as in the per-step path; the force and torque applied are
+        the means of the n per-step values (the same impulse), pre-rotated by
+        dth = omega_b (n - 1) h / 2 so that, turned into W at the first attitude R_0, they act
+        at R_0 (I + [dth]x) ~ the mean of R_0 .. R_{n-1} (f_B' = f_B + dth x f_B).
+        """
+        cid = self._client
+        kf, km = self._k_f, self._k_m
+        a_up, a_dn = self._a_up, self._a_down
+        w0, w1, w2, w3 = self._omega
+        t0, t1, t2, t3 = self._omega_target
+        (x0, y0, _), (x1, y1, _), (x2, y2, _), (x3, y3, _) = self.rotor_pos_b
+        s0, s1, s2, s3 = (-km if ccw else km for ccw in self.rotor_ccw)
+        m0 = m1 = m2 = m3 = 0.0  # sums of Omega_i^2 over the n steps
+        for _ in range(n):
+            w0 += (t0 - w0) * (a_up if t0 > w0 else a_dn)
+            w1 += (t1 - w1) * (a_up if t1 > w1 else a_dn)
+            w2 += (t2 - w2) * (a_up if t2 > w2 else a_dn)
+            w3 += (t3 - w3) * (a_up if t3 > w3 else a_dn)
+            m0 += w0 * w0
+            m1 += w1 * w1
+            m2 += w2 * w2
+            m3 += w3 * w3
+        inv_n = 1.0 / n
+        T0, T1, T2, T3 = kf * m0 * inv_n, kf * m1 * inv_n, kf * m2 * inv_n, kf * m3 * inv_n
+        fz = T0 + T1 + T2 + T3 + fzd
+        tx = y0 * T0 + y1 * T1 + y2 * T2 + y3 * T3
+        ty = -(x0 * T0 + x1 * T1 + x2 * T2 + x3 * T3)
+        tz = (s0 * m0 + s1 * m1 + s2 * m2 + s3 * m3) * inv_n
+        h = 0.5 * (n - 1) * self.dt_s
+        ob = self.truth.omega_b
+        dx, dy, dz = ob[0] * h, ob[1] * h, ob[2] * h
+        pb.applyExternalForce(
+            self._body,
+            -1,
+            (fx + dy * fz - dz * fy, fy + dz * fx - dx * fz, fz + dx * fy - dy * fx),
+            (0.0, 0.0, 0.0),
+            pb.LINK_FRAME,
+            cid,
+        )
+        pb.applyExternalTorque(
+            self._body,
+            -1,
+            (tx + dy * tz - dz * ty, ty + dz * tx - dx * tz, tz + dx * ty - dy * tx),
+            pb.LINK_FRAME,
+            cid,
+        )
+        pb.stepSimulation(cid)
+        self._omega = [w0, w1, w2, w3]
+        self.steps += n
+        self.time_us = self.steps * self.dt_us
+        self._update_truth(n)
 
     def _update_truth(self, n_steps: int) -> None:
         cid = self._client
@@ -450,6 +562,11 @@ class Plant:
         The lateral friction pairs have the opposite sense: f1 * dir1 + f2 * dir2 is the force on
         B, so the surface gets minus that (both checked in ``tests/unit/test_plant_contact.py``:
         a tip sliding down a wall drags the wall down).
+
+        PyBullet reports a contact force as the last solve's impulse divided by its *call's*
+        time step (``fixedTimeStep``), not by the internal step that produced the impulse: with
+        n internal substeps that is n h, so the forces are scaled by n back to impulse / h (the
+        last internal step's force; found at 1/4 of the static-equilibrium value otherwise).
         """
         tr = self.truth
         # (bodyA, bodyB, linkIndexA, linkIndexB, physicsClientId) positionally, as in advance()
@@ -460,7 +577,7 @@ class Plant:
             tr.contact = 0
             return
         fx = fy = fz = px = py = pz = 0.0
-        for c in cps:
+        for c in cps:  # summed as PyBullet reports them, scaled once below
             n, fn = c[7], c[9]
             f1, d1, f2, d2 = c[10], c[11], c[12], c[13]
             fx += fn * n[0] - f1 * d1[0] - f2 * d2[0]
@@ -471,6 +588,9 @@ class Plant:
             py += p[1]
             pz += p[2]
         k = len(cps)
+        n_int = self._engine_n
+        if n_int > 1:
+            fx, fy, fz = fx * n_int, fy * n_int, fz * n_int
         tr.contact = k
         tr.contact_point_w = (px / k, py / k, pz / k)
         tr.force_w = (fx, fy, fz)
