@@ -182,11 +182,11 @@ class Plant:
         self._arm = self.ids.arm_joint
         self._surface = self.ids.surface
         self._engine_n = 0
+        self._servo_target = math.nan
         if self._internal:
             self._configure_engine(self.substeps if self._exact(self.substeps) else 1)
         self._idle = False
         self._set_idle(True)
-        self._servo_target = math.nan
         self.set_servo(0.0)
         self._omega = [0.0, 0.0, 0.0, 0.0]
         self._omega_target = [0.0, 0.0, 0.0, 0.0]
@@ -278,21 +278,32 @@ class Plant:
         target = min(self._alpha_max, max(self._alpha_min, c * self._servo_range))
         if target != self._servo_target:
             self._servo_target = target
-            a = self.scenario.arm
-            pb.setJointMotorControl2(
-                self._body,
-                self._arm,
-                pb.POSITION_CONTROL,
-                targetPosition=target,
-                targetVelocity=0.0,
-                positionGain=a.servo_kp,
-                velocityGain=a.servo_kd,
-                force=a.servo_torque_max_nm,
-                maxVelocity=self._servo_rate,
-                physicsClientId=self._client,
-            )
+            self._send_servo()
             if self._idle:
                 self._wake()  # a sleeping body would not see its joint motor's new target
+
+    def _send_servo(self) -> None:
+        """The joint motor command for the current target.
+
+        PyBullet turns the torque limit into an impulse limit per solve with the *call's* time
+        step (``fixedTimeStep``), while the motor is solved in every internal step of 1 / rate_hz:
+        with n internal substeps the limit is given as torque_max / n, so that the impulse per
+        internal step is torque_max h (found as a 4x stiffer servo otherwise).
+        """
+        a = self.scenario.arm
+        n_int = self._engine_n if self._engine_n > 1 else 1
+        pb.setJointMotorControl2(
+            self._body,
+            self._arm,
+            pb.POSITION_CONTROL,
+            targetPosition=self._servo_target,
+            targetVelocity=0.0,
+            positionGain=a.servo_kp,
+            velocityGain=a.servo_kd,
+            force=a.servo_torque_max_nm / n_int,
+            maxVelocity=self._servo_rate,
+            physicsClientId=self._client,
+        )
 
     # ---- sleeping (the engine's deactivation) ----
     def _set_idle(self, idle: bool) -> None:
@@ -341,6 +352,8 @@ class Plant:
             fixedTimeStep=n * self.dt_s, numSubSteps=n, physicsClientId=self._client
         )
         self._engine_n = n
+        if self._servo_target == self._servo_target:  # a target is set: its limit depends on n
+            self._send_servo()
 
     # ---- stepping ----
     def step(self, motor_cmd: Sequence[float], servo_cmd: float) -> None:

@@ -2,6 +2,7 @@
 """Plant speed: plant-only ticks and lockstep round trips over TCP, as real-time factors.
 
     .venv/bin/python tools/bench_plant.py [--case 3] [--seconds S] [--json] [--profile]
+                                          [--per-step]
 
 - plant (air): hovering in free air; one tick = 4 physics substeps + sensors + truth + the PX4
   tick encoding (HIL_SENSOR and what else is due), as the bridge does it;
@@ -10,7 +11,9 @@
   test-support hold controller's cost subtracted;
 - lockstep tcp: ``udt-sim --lockstep`` in its own process and a trivial client here that
   answers every HIL_SENSOR with a HIL_ACTUATOR_CONTROLS: round trips per wall second.
-RTF = sim seconds per wall second (one tick = 4 ms of sim time).
+RTF = sim seconds per wall second (one tick = 4 ms of sim time). ``--per-step`` runs the plant
+with ``physics.internal_substeps = false`` (one stepSimulation per 1 ms physics step, the
+reference path) for before/after pairs.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import re
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -36,14 +40,21 @@ from firmware_interface.px4_sim import (
     MavlinkPacker,
     decode_hil_sensor,
 )
-from firmware_interface.scenario import load_case
+from firmware_interface.scenario import Scenario, load_case
+
+#: set by --per-step: the scenario overrides of every benchmark
+_OVERRIDES: dict[str, Any] = {}
+
+
+def _scenario(case: int) -> Scenario:
+    return load_case(case).override(_OVERRIDES) if _OVERRIDES else load_case(case)
 
 
 def _plant(case: int) -> tuple[Any, Any, Any]:
     from sim.bridge import Px4Encoder
     from sim.plant import Plant
 
-    s = load_case(case)
+    s = _scenario(case)
     plant = Plant(s, np.random.default_rng(s.run.seed))
     enc = Px4Encoder(plant, MavlinkPacker(1, 200))
     enc.set_state_interval(5000)
@@ -53,7 +64,9 @@ def _plant(case: int) -> tuple[Any, Any, Any]:
 def bench_air(case: int, ticks: int) -> dict[str, Any]:
     s, plant, enc = _plant(case)
     w = math.sqrt(s.mass_total_kg * s.world.gravity_m_s2 / (4 * s.vehicle.k_f))
-    c = w / s.vehicle.omega_max_rad_s
+    v = s.vehicle
+    # the plant's map omega = omega_min + c (omega_max - omega_min) inverted
+    c = (w - v.omega_min_rad_s) / (v.omega_max_rad_s - v.omega_min_rad_s)
     plant.place([0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0], 0.0, [w] * 4)
     cmd = [c] * 4
     t0 = time.perf_counter()
@@ -61,8 +74,11 @@ def bench_air(case: int, ticks: int) -> dict[str, Any]:
         plant.step(cmd, 0.0)
         enc.tick()
     wall = time.perf_counter() - t0
+    z = plant.truth.pos_w[2]
     plant.close()
-    return _row("plant (air)", ticks, wall, s.sensors.imu_rate_hz)
+    row = _row("plant (air)", ticks, wall, s.sensors.imu_rate_hz)
+    row["z_at_end_m"] = z  # still in the air (started at 1 m)
+    return row
 
 
 def bench_ground(case: int, ticks: int) -> dict[str, Any]:
@@ -108,7 +124,17 @@ def bench_contact(case: int, ticks: int) -> dict[str, Any]:
 
 
 def bench_lockstep(case: int, ticks: int) -> dict[str, Any]:
-    s = load_case(case)
+    s = _scenario(case)
+    src = ["--case", str(case)]
+    if _OVERRIDES:
+        # the same overrides for udt-sim: a scenario file on the case
+        lines = [f'base = "case{case}"']
+        for key, value in _OVERRIDES.items():
+            section, name = key.split(".")
+            lines += [f"[{section}]", f"{name} = {json.dumps(value)}"]
+        with tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False) as f:
+            f.write("\n".join(lines) + "\n")
+        src = ["--scenario", f.name]
     argv = [
         sys.executable,
         "-c",
@@ -117,8 +143,7 @@ def bench_lockstep(case: int, ticks: int) -> dict[str, Any]:
         "px4",
         "--port",
         "0",
-        "--case",
-        str(case),
+        *src,
         "--lockstep",
         "--duration",
         str(max(1.0, 2.0 * ticks / s.sensors.imu_rate_hz + 1.0)),
@@ -173,7 +198,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=10.0, help="sim seconds per benchmark")
     p.add_argument("--json", action="store_true")
     p.add_argument("--profile", action="store_true", help="pyinstrument profile of plant (air)")
+    p.add_argument(
+        "--per-step",
+        action="store_true",
+        help="physics.internal_substeps = false (one engine call per physics step)",
+    )
     args = p.parse_args(argv)
+    if args.per_step:
+        _OVERRIDES["physics.internal_substeps"] = False
     ticks = round(args.seconds * 250)
     if args.profile:
         from pyinstrument import Profiler
