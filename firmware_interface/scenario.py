@@ -445,7 +445,12 @@ class CompanionConfig:
     )
     z_kd_contact: float = _p(1.0, "N s/m", 0.0, 100.0, "altitude D gain in contact")
     force_kp: float = _p(0.5, "", 0.0, 20.0, "force loop K_pf")
-    force_kd: float = _p(0.02, "s", 0.0, 5.0, "force loop K_df")
+    # K_df 0.06 (was 0.02): pinned at the tip a thrust change is also a torque about the tip
+    # (lever ~0.4-0.5 m) on the lightly damped roll pivot (2.8 rad/s, inertia ~31x), and the
+    # force's rate is that pivot's rate x dF/dphi, so the derivative on the estimate damps it
+    # (settle 2.9 -> 2.3 s on the vertical wall). Per control step K_df / (tau + dt) = 0.5
+    # (filter tau 0.1 s, controller.FORCE_D_FILTER_S) times dF/dT <= 0.9 stays below 1.
+    force_kd: float = _p(0.06, "s", 0.0, 5.0, "force loop K_df")
     force_ki: float = _p(1.5, "1/s", 0.0, 50.0, "force loop K_if")
     force_i_limit_n: float = _p(2.0, "N", 0.0, 50.0, "anti-windup bound on the force integral term")
     contact_threshold_n: float = _p(

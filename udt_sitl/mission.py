@@ -309,6 +309,7 @@ class Mission:
         self._pid = ForcePidState()
         self._z_contact = 0.0
         self._p_contact = np.zeros(3)
+        self._tip_contact = np.zeros(3)
         self._roll_start = 0.0
         self._last_roll = 0.0
         self._over = 0
@@ -419,6 +420,15 @@ class Mission:
         pitch = math.atan2(a_h, self.g)
         pitch = min(CONTACT_PITCH_MAX_RAD, max(-CONTACT_PITCH_MAX_RAD, pitch))
         return yaw, pitch
+
+    def _tip_w(self, tel: Telemetry) -> Vec:
+        """The tool tip's centre (W) from the estimated pose and the joint (as in plan_mission:
+        p_B + R_B joint_offset e3 + R_B R_x(alpha) (length + tip_radius) e3)."""
+        a = self.s.arm
+        alpha = tel.joint_rad if tel.joint_rad is not None else self._joint_cmd
+        R = tel.R_W_B
+        arm_b = a.joint_offset_m * E3 + rot_x(alpha) @ (a.total_reach_m * E3)
+        return tel.pos_w + R @ arm_b
 
     def _contact_thrust(self, tel: Telemetry, ff_fraction: float) -> float:
         """T_1 with the latched contact altitude and the contact
@@ -587,6 +597,7 @@ class Mission:
             if self._over >= CONTACT_SAMPLES:
                 self._z_contact = float(tel.pos_w[2])
                 self._p_contact = tel.pos_w.copy()
+                self._tip_contact = self._tip_w(tel)
                 self._roll_start = self._last_roll
                 self._pid = ForcePidState()
                 self.contact_t_us = t
@@ -667,10 +678,12 @@ class Mission:
             c.force_i_limit_n,
         )
         T = thrust_interaction(self._contact_thrust(tel, 1.0), u_f, tilt_factor(tel.R_W_B))
-        # Slid off: the body left the place where contact began (the estimate alone can miss it:
-        # a vehicle held at phi_d off the surface accelerates at g tan(phi_d), and the arm's
-        # inertia m_E a then reads as a small force on the body-mass model).
-        d = tel.pos_w - self._p_contact
+        # Slid off: the tool tip left the place where contact began (the estimate alone can miss
+        # it: a vehicle held at phi_d off the surface accelerates at g tan(phi_d), and the arm's
+        # inertia m_E a then reads as a small force on the body-mass model). The tip, not the
+        # body: pinned at the tip the body swings ~0.5 m x the roll change (0.2 m from 3 to
+        # 25 deg on a wall) while nothing slides.
+        d = self._tip_w(tel) - self._tip_contact
         slide = math.sqrt(float(d @ d))
         if slide > SLIDE_LIMIT_M:
             self._abort(tel, f"slid {slide:.2f} m from the contact point in {ph.value}")
