@@ -15,13 +15,14 @@ from sim.testing import HoldController, contact_pose
 from udt_sitl import model
 
 
-def _scenario(beta_deg: float, mu: float) -> Scenario:
+def _scenario(beta_deg: float, mu: float, internal_substeps: bool = True) -> Scenario:
     return load_case(3).override(
         {
             "sensors.noise": False,
             "sensors.bias": False,
             "surface.friction": mu,
             "surface.beta_deg": beta_deg,
+            "physics.internal_substeps": internal_substeps,
         }
     )
 
@@ -42,11 +43,15 @@ def _hold(plant: Plant, roll: float, alpha: float, seconds: float, z_rate: float
         yield plant.truth
 
 
-@pytest.mark.parametrize(("beta_deg", "phi_deg"), [(-60.0, -10.0), (60.0, 15.0), (-90.0, -20.0)])
+@pytest.mark.parametrize(
+    ("beta_deg", "phi_deg", "internal_substeps"),
+    [(-60.0, -10.0, True), (60.0, 15.0, True), (-90.0, -20.0, True), (-60.0, -10.0, False)],
+)
 def test_held_pose_contact_force_matches_static_equilibrium(
-    beta_deg: float, phi_deg: float
+    beta_deg: float, phi_deg: float, internal_substeps: bool
 ) -> None:
-    sc = _scenario(beta_deg, 0.0)
+    # both physics paths (one engine call per sensor period, or per physics step) must give it
+    sc = _scenario(beta_deg, 0.0, internal_substeps)
     plant = Plant(sc, np.random.default_rng(1))
     try:
         beta, phi = math.radians(beta_deg), math.radians(phi_deg)
