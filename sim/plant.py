@@ -155,6 +155,10 @@ class Plant:
         self._drag = v.linear_drag_n_per_m_s
         self.rotor_pos_b = rotor_positions_b(scenario)
         self.rotor_ccw = v.rotor_ccw
+        # hub x, y and drag-moment sign x k_m per rotor, unpacked once (used every tick)
+        (x0, y0, _), (x1, y1, _), (x2, y2, _), (x3, y3, _) = self.rotor_pos_b
+        s0, s1, s2, s3 = (-v.k_m if ccw else v.k_m for ccw in self.rotor_ccw)
+        self._geom = (x0, y0, x1, y1, x2, y2, x3, y3, s0, s1, s2, s3)
         a = scenario.arm
         self._alpha_min = math.radians(a.alpha_min_deg)
         self._alpha_max = math.radians(a.alpha_max_deg)
@@ -373,7 +377,7 @@ class Plant:
         step_sim = pb.stepSimulation
         link_frame = pb.LINK_FRAME
         origin = (0.0, 0.0, 0.0)
-        kf, km = self._k_f, self._k_m
+        kf = self._k_f
         a_up, a_dn = self._a_up, self._a_down
         w0, w1, w2, w3 = self._omega
         t0, t1, t2, t3 = self._omega_target
@@ -386,8 +390,7 @@ class Plant:
             # stopped rotors: no rotor wrench (k_f * 1e-3^2 would be 1e-11 N), only drag
             w0 = w1 = w2 = w3 = 0.0
             self._omega = [0.0, 0.0, 0.0, 0.0]
-        (x0, y0, _), (x1, y1, _), (x2, y2, _), (x3, y3, _) = self.rotor_pos_b
-        s0, s1, s2, s3 = (-km if ccw else km for ccw in self.rotor_ccw)
+        x0, y0, x1, y1, x2, y2, x3, y3, s0, s1, s2, s3 = self._geom
         fx = fy = fzd = 0.0
         if self._drag > 0.0:
             # linear drag from the last truth (held over the period): R^T (-c v_W)
@@ -451,12 +454,11 @@ class Plant:
         at R_0 (I + [dth]x) ~ the mean of R_0 .. R_{n-1} (f_B' = f_B + dth x f_B).
         """
         cid = self._client
-        kf, km = self._k_f, self._k_m
+        kf = self._k_f
         a_up, a_dn = self._a_up, self._a_down
         w0, w1, w2, w3 = self._omega
         t0, t1, t2, t3 = self._omega_target
-        (x0, y0, _), (x1, y1, _), (x2, y2, _), (x3, y3, _) = self.rotor_pos_b
-        s0, s1, s2, s3 = (-km if ccw else km for ccw in self.rotor_ccw)
+        x0, y0, x1, y1, x2, y2, x3, y3, s0, s1, s2, s3 = self._geom
         m0 = m1 = m2 = m3 = 0.0  # sums of Omega_i^2 over the n steps
         for _ in range(n):
             w0 += (t0 - w0) * (a_up if t0 > w0 else a_dn)
