@@ -40,7 +40,9 @@ contact wrench is the last internal step's (the contact manifold after the call)
 Python-to-engine round trip per period instead of three per physics step (~135 us -> ~45 us per
 4 ms tick in air). Off: one call per physics step (the reference path). Bullet's fixed-step
 accumulator must consume exactly n h per call; a step count whose n h / n is not exact in
-binary (checked at set-up) falls back to n calls of one internal step.
+binary (checked at set-up) falls back to n calls of one internal step, and so does an advance
+length other than the engine's until it has repeated ``_SWITCH_AFTER`` times (ArduPilot frames
+of 2 and 3 steps would otherwise re-set the engine every frame).
 
 Time: ``time_us`` is the clock of the whole system (integer microseconds); nothing here reads
 the wall clock.
@@ -60,6 +62,11 @@ from sim.model import WorldIds, load_world, rotor_positions_b
 from sim.sensors import SensorSuite
 
 __all__ = ["Plant", "PlantError", "Truth", "body_wrench_b"]
+
+#: internal substeps: an advance length other than the engine's is stepped one call per step
+#: until it has come this many times in a row (ArduPilot's 400 Hz frames alternate 2 and 3
+#: steps: re-setting the engine and the servo limit every frame costs more than it saves)
+_SWITCH_AFTER = 8
 
 #: below this sum of rotor speeds (rad/s) with every rotor commanded off, the rotors count as
 #: stopped (the exponential spin-down never reaches 0 exactly)
@@ -186,6 +193,8 @@ class Plant:
         self._arm = self.ids.arm_joint
         self._surface = self.ids.surface
         self._engine_n = 0
+        self._last_n = 0  # the last advance's step count and how many times in a row
+        self._same_n = 0
         self._servo_target = math.nan
         if self._internal:
             self._configure_engine(self.substeps if self._exact(self.substeps) else 1)
@@ -403,9 +412,17 @@ class Plant:
         # k physics steps per stepSimulation call: all n (internal substeps) or one
         k = 1
         if self._internal:
-            k = n_steps if self._exact(n_steps) else 1
-            if k != self._engine_n:
-                self._configure_engine(k)
+            if n_steps == self._last_n:
+                self._same_n += 1
+            else:
+                self._last_n, self._same_n = n_steps, 1
+            if n_steps == self._engine_n:
+                k = n_steps
+            elif self._same_n >= _SWITCH_AFTER and self._exact(n_steps):
+                self._configure_engine(n_steps)
+                k = n_steps
+            elif self._engine_n != 1:
+                self._configure_engine(1)
         if idle:
             for _ in range(n_steps // k):
                 if fx or fy or fzd:

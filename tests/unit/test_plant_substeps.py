@@ -94,10 +94,16 @@ def test_advances_of_any_step_count_take_exactly_their_time(pattern: tuple[int, 
         assert p.steps == steps and p.time_us == steps * 1000
         t = p.time_us * 1e-6
         assert p.truth.vel_w[2] == pytest.approx(-G * t, rel=1e-12)
-        # the engine was left set to the last advance's step count
-        assert p._engine_n == pattern[299 % len(pattern)]
         # free fall: the accelerometer reads 0 whatever the advance length (1e-9 m/s^2 rounding)
         np.testing.assert_allclose(p.sensors.accel_frd, [0.0, 0.0, 0.0], atol=1e-9)
+        # varying lengths are stepped one call per step (re-setting the engine every frame would
+        # cost more than it saves); a length that keeps coming gets the engine set to it again
+        assert p._engine_n == 1
+        for _ in range(10):
+            for q in plants:
+                q.advance(4)
+        assert p._engine_n == 4 and plants[0].truth.vel_w == p.truth.vel_w
+        assert p.truth.vel_w[2] == pytest.approx(-G * p.time_us * 1e-6, rel=1e-12)
     finally:
         for p in plants:
             p.close()
@@ -144,6 +150,7 @@ def test_step_count_bullet_cannot_take_exactly_falls_back_to_one_call_per_step()
     plant = Plant(sc, np.random.default_rng(3))
     try:
         plant._exact_n[4] = False
+        plant.reset()  # the engine is set up on reset: now for one step per call
         w, c = _hover(sc)
         plant.place([0.0, 0.0, 5.0], [1.0, 0.0, 0.0, 0.0], 0.0, [w] * 4)
         for _ in range(50):
