@@ -453,8 +453,12 @@ class CompanionConfig:
     force_kd: float = _p(0.06, "s", 0.0, 5.0, "force loop K_df")
     force_ki: float = _p(1.5, "1/s", 0.0, 50.0, "force loop K_if")
     force_i_limit_n: float = _p(2.0, "N", 0.0, 50.0, "anti-windup bound on the force integral term")
+    # 0.15 N (was 0.3): after the first touch the approach's position loop builds its push at
+    # only ~m_t xy_kp v = 0.23 N/s, so a 0.3 N switch came up to 1.8 s after the touch on the
+    # wall (settle 3.6 s); the Kalman estimate's free-flight error is ~0.02 N RMS, and the
+    # switch needs CONTACT_SAMPLES (3) estimates in a row over it.
     contact_threshold_n: float = _p(
-        0.3, "N", 0.01, 20.0, "estimated force that switches to the interaction controller"
+        0.15, "N", 0.01, 20.0, "estimated force that switches to the interaction controller"
     )
     tilt_max_deg: float = _p(
         35.0, "deg", 5.0, 80.0, "tilt limit of the companion's free-flight control"
