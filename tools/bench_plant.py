@@ -69,14 +69,14 @@ def bench_air(case: int, ticks: int) -> dict[str, Any]:
     c = (w - v.omega_min_rad_s) / (v.omega_max_rad_s - v.omega_min_rad_s)
     plant.place([0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0], 0.0, [w] * 4)
     cmd = [c] * 4
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(ticks):
         plant.step(cmd, 0.0)
         enc.tick()
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     z = plant.truth.pos_w[2]
     plant.close()
-    row = _row("plant (air)", ticks, wall, s.sensors.imu_rate_hz)
+    row = _row("plant (air)", ticks, wall, s.sensors.imu_rate_hz, cpu)
     row["z_at_end_m"] = z  # still in the air (started at 1 m)
     return row
 
@@ -84,13 +84,13 @@ def bench_air(case: int, ticks: int) -> dict[str, Any]:
 def bench_ground(case: int, ticks: int) -> dict[str, Any]:
     s, plant, enc = _plant(case)
     cmd = [0.0] * 4
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(ticks):
         plant.step(cmd, 0.0)
         enc.tick()
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     plant.close()
-    return _row("plant (ground)", ticks, wall, s.sensors.imu_rate_hz)
+    return _row("plant (ground)", ticks, wall, s.sensors.imu_rate_hz, cpu)
 
 
 def bench_contact(case: int, ticks: int) -> dict[str, Any]:
@@ -107,18 +107,20 @@ def bench_contact(case: int, ticks: int) -> dict[str, Any]:
     plant.place(pos, quat, alpha, [w] * 4)
     ctl = HoldController(plant, phi, pos[2], pos[0])
     servo = alpha / math.radians(s.arm.servo_range_deg)
-    t_ctl = 0.0
-    t0 = time.perf_counter()
+    t_ctl = c_ctl = 0.0
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(ticks):
-        a = time.perf_counter()
+        a, b = time.perf_counter(), time.process_time()
         cmd = ctl(plant.truth)
         t_ctl += time.perf_counter() - a
+        c_ctl += time.process_time() - b
         plant.step(cmd, servo)
         enc.tick()
     wall = time.perf_counter() - t0 - t_ctl
+    cpu = time.process_time() - c0 - c_ctl
     contact = plant.truth.contact
     plant.close()
-    row = _row("plant (contact)", ticks, wall, s.sensors.imu_rate_hz)
+    row = _row("plant (contact)", ticks, wall, s.sensors.imu_rate_hz, cpu)
     row["contact_points_at_end"] = contact
     return row
 
@@ -159,7 +161,7 @@ def bench_lockstep(case: int, ticks: int) -> dict[str, Any]:
         parser, packer = FrameParser(), MavlinkPacker(1, 1)
         zeros = [0.0] * 16
         n = 0
-        t0 = 0.0
+        t0 = c0 = 0.0
         while n < ticks:
             data = sock.recv(1 << 16)
             if not data:
@@ -173,20 +175,33 @@ def bench_lockstep(case: int, ticks: int) -> dict[str, Any]:
                     n += 1
                     if n == 50:  # past free-run and start-up
                         t0 = time.perf_counter()
+                        c0 = _cpu_s(proc.pid)
         wall = time.perf_counter() - t0
+        cpu = _cpu_s(proc.pid) - c0  # udt-sim's own CPU time (the plant side of the round trip)
         sock.close()
     finally:
         proc.kill()
         proc.wait()
-    return _row("lockstep tcp", n - 50, wall, s.sensors.imu_rate_hz)
+    return _row("lockstep tcp", n - 50, wall, s.sensors.imu_rate_hz, cpu)
 
 
-def _row(name: str, ticks: int, wall: float, rate: float) -> dict[str, Any]:
+def _cpu_s(pid: int) -> float:
+    import psutil
+
+    t = psutil.Process(pid).cpu_times()
+    return float(t.user + t.system)
+
+
+def _row(
+    name: str, ticks: int, wall: float, rate: float, cpu: float | None = None
+) -> dict[str, Any]:
     return {
         "name": name,
         "ticks": ticks,
         "wall_s": wall,
         "us_per_tick": 1e6 * wall / ticks,
+        # this process's CPU time per tick: steadier than wall time on a shared machine
+        "cpu_us_per_tick": None if cpu is None else 1e6 * cpu / ticks,
         "ticks_per_s": ticks / wall,
         "rtf": ticks / rate / wall,
     }
@@ -225,11 +240,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(rows, indent=2))
     else:
-        print(f"{'benchmark':18s} {'ticks':>7s} {'us/tick':>9s} {'ticks/s':>9s} {'RTF':>7s}")
+        print(
+            f"{'benchmark':18s} {'ticks':>7s} {'us/tick':>9s} {'cpu us':>8s} "
+            f"{'ticks/s':>9s} {'RTF':>7s}"
+        )
         for r in rows:
+            cpu = r["cpu_us_per_tick"]
             print(
                 f"{r['name']:18s} {r['ticks']:7d} {r['us_per_tick']:9.1f} "
-                f"{r['ticks_per_s']:9.0f} {r['rtf']:7.2f}"
+                f"{'-' if cpu is None else f'{cpu:.1f}':>8s} {r['ticks_per_s']:9.0f} {r['rtf']:7.2f}"
             )
     return 0
 
