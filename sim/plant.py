@@ -37,8 +37,10 @@ is turned into W once per call, at the period's first attitude, so it is pre-rot
 period's attitude change (omega_b (n - 1) h / 2) to act at the mean attitude of the n steps, as
 n separate steps would. The truth and sensors are read once per period either way, and the
 contact wrench is the last internal step's (the contact manifold after the call). Why: one
-Python-to-engine round trip per period instead of three per physics step (~135 us -> ~45 us per
-4 ms tick in air). Off: one call per physics step (the reference path). Bullet's fixed-step
+Python-to-engine round trip per period instead of three per physics step: in hover the engine
+calls of a 4 ms tick drop from ~26 us to ~16 us and the tick from ~105 to ~91 us of CPU
+(``tools/bench_plant.py``); Bullet's own work (~4 us per step in air, 20-25 us in contact) stays.
+Off: one call per physics step (the reference path). Bullet's fixed-step
 accumulator must consume exactly n h per call; a step count whose n h / n is not exact in
 binary (checked at set-up) falls back to n calls of one internal step, and so does an advance
 length other than the engine's until it has repeated ``_SWITCH_AFTER`` times (ArduPilot frames
