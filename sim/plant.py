@@ -27,24 +27,29 @@ Internal substeps (``physics.internal_substeps``, default on; PHYSICS.md "System
 of n physics steps is one ``stepSimulation`` call with the engine set to ``fixedTimeStep = n h``,
 ``numSubSteps = n``: Bullet then runs n internal steps of h = 1 / rate_hz, each with its own
 collision detection, contact and joint-motor (servo) solve; gravity and the external forces
-applied before the call act in every internal step and are cleared after the last (checked
-against n separate steps in ``tests/unit/test_plant.py``: bit-identical for gravity and a
-world-frame wrench). What changes is the rotor wrench: it is held over the advance at the mean
-of the n per-step values of the first-order lag (same impulse as n separate steps, so the
-velocity at the end of the period agrees to first order; with tau_up 12.5 ms and 4 ms periods
-the force ramp inside a period moves the position by < 1e-6 m per period). A body-frame force
-is turned into W once per call, at the period's first attitude, so it is pre-rotated by half the
-period's attitude change (omega_b (n - 1) h / 2) to act at the mean attitude of the n steps, as
-n separate steps would. The truth and sensors are read once per period either way, and the
-contact wrench is the last internal step's (the contact manifold after the call). Why: one
+applied before the call act in every internal step and are cleared after the last. Checked
+against n separate calls in ``tests/unit/test_plant_substeps.py``: bit-identical under gravity
+and ground contact, exact time for any step count. What changes is the rotor wrench: it is held
+over the advance at the mean of the n per-step values of the first-order lag (same impulse as n
+separate steps: the velocity at the end of a period agrees to ~1e-15 after a collective step,
+the position by the lag's ramp inside a period, ~2.5e-6 m after 0.5 s of a +10 % step, the
+attitude to ~1e-5 rad after a roll pulse; holding the lag's end-of-period value instead would
+overshoot a step's first-period thrust increment by ~54 %, its start value would miss all of it). A body-frame force is turned into W once per
+call, at the period's first attitude, so it is pre-rotated by half the period's attitude change
+(omega_b (n - 1) h / 2) to act at the mean attitude of the n steps, as n separate steps would.
+Two PyBullet conversions use the *call's* time step, not the internal one, and are undone here:
+contact forces (impulse / fixedTimeStep: scaled by n in ``_contact``) and the joint motor's
+torque limit (impulse limit = force x fixedTimeStep: given as torque_max / n). The truth and
+sensors are read once per period either way, and the contact wrench is the last internal
+step's (the contact manifold after the call; the summary averages it over seconds). Why: one
 Python-to-engine round trip per period instead of three per physics step: in hover the engine
 calls of a 4 ms tick drop from ~26 us to ~16 us and the tick from ~105 to ~91 us of CPU
 (``tools/bench_plant.py``); Bullet's own work (~4 us per step in air, 20-25 us in contact) stays.
-Off: one call per physics step (the reference path). Bullet's fixed-step
-accumulator must consume exactly n h per call; a step count whose n h / n is not exact in
-binary (checked at set-up) falls back to n calls of one internal step, and so does an advance
-length other than the engine's until it has repeated ``_SWITCH_AFTER`` times (ArduPilot frames
-of 2 and 3 steps would otherwise re-set the engine every frame).
+Off: one call per physics step (the reference path). Bullet's fixed-step accumulator must
+consume exactly n h per call; a step count whose n h / n is not exact in binary (checked at
+set-up) falls back to n calls of one internal step, and so does an advance length other than
+the engine's until it has repeated ``_SWITCH_AFTER`` times (ArduPilot frames of 2 and 3 steps
+would otherwise re-set the engine and the servo every frame, costing more than it saves).
 
 Time: ``time_us`` is the clock of the whole system (integer microseconds); nothing here reads
 the wall clock.
