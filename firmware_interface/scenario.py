@@ -275,7 +275,6 @@ class PhysicsConfig:
         "",
         desc="one stepSimulation per advance, the engine doing the rate_hz steps itself "
         "(rotor wrench = the mean over the advance); false = one Python call per physics step",
-        choices=("true", "false"),  # shown as its range (a bool is checked as a bool)
     )
 
 
@@ -786,6 +785,8 @@ def schema_rows() -> list[tuple[str, str, str, str, str]]:
                 continue
             m = f.metadata
             rng = "" if m.get("min") is None else f"[{m['min']}, {m['max']}]"
+            if isinstance(v, bool) or (isinstance(v, tuple) and v and isinstance(v[0], bool)):
+                rng = "true|false"
             if m.get("choices"):
                 rng = "|".join(m["choices"])
             rows.append((f"{prefix}{f.name}", repr(v), m.get("unit", ""), rng, m.get("desc", "")))

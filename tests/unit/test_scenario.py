@@ -106,17 +106,5 @@ def test_every_parameter_documents_unit_and_range() -> None:
     assert len(rows) > 100
     for key, _default, _unit, rng, desc in rows:
         assert desc, f"{key} has no description"
-        if not key.endswith(
-            (
-                "name",
-                "gui",
-                "noise",
-                "bias",
-                "ground",
-                "lockstep",
-                "record",
-                "companion_lockstep",
-                "rotor_ccw",
-            )
-        ):
+        if key != "name":  # a free text
             assert rng, f"{key} has no range"
