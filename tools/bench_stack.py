@@ -29,20 +29,20 @@ from firmware_interface.scenario import load_case
 
 
 def plant_alone(case: int, ticks: int) -> dict[str, Any]:
+    from firmware_interface.px4_sim import MavlinkPacker
+    from sim.bridge import Px4Encoder
     from sim.plant import Plant
 
     s = load_case(case)
     plant = Plant(s, np.random.default_rng(s.run.seed))
-    hover = float(
-        np.sqrt(s.mass_total_kg * s.world.gravity_m_s2 / 4 / s.vehicle.k_f)
-        / s.vehicle.omega_max_rad_s
-    )
-    encode = getattr(plant, "encode_tick", None)
+    encoder = Px4Encoder(plant, MavlinkPacker(1, 200))  # the HIL_SENSOR / HIL_GPS bytes of a tick
+    v = s.vehicle
+    omega_hover = float(np.sqrt(s.mass_total_kg * s.world.gravity_m_s2 / 4 / v.k_f))
+    hover = (omega_hover - v.omega_min_rad_s) / (v.omega_max_rad_s - v.omega_min_rad_s)
     t0 = time.perf_counter()
     for _ in range(ticks):
         plant.step([hover] * 4, 0.0)
-        if encode is not None:
-            encode()
+        encoder.tick()
     wall = time.perf_counter() - t0
     sim_s = ticks / s.sensors.imu_rate_hz
     return {"ticks": ticks, "wall_s": wall, "rtf": sim_s / wall, "us_per_tick": 1e6 * wall / ticks}
