@@ -72,7 +72,7 @@ def test_same_seed_same_run(tmp_path: Path) -> None:
     s = apply_overrides(load_case(4), seed=11)
     a = run(s, tmp_path / "a", record=False).summary
     b = run(s, tmp_path / "b", record=False).summary
-    skip = {"wall_time_s", "rtf", "recording", "returncodes"}
+    skip = {"wall_time_s", "rtf", "rtf_running", "wall_startup_s", "recording", "returncodes"}
     # Compared in their JSON form: NaN (a quantity a run did not reach) equals itself there.
     same_a = json.dumps(json_safe({k: v for k, v in a.items() if k not in skip}), sort_keys=True)
     same_b = json.dumps(json_safe({k: v for k, v in b.items() if k not in skip}), sort_keys=True)
