@@ -48,9 +48,7 @@ def plant_alone(case: int, ticks: int) -> dict[str, Any]:
     return {"ticks": ticks, "wall_s": wall, "rtf": sim_s / wall, "us_per_tick": 1e6 * wall / ticks}
 
 
-def stack(
-    case: int, duration: float | None, record: bool, out: Path, pin: bool | None = None
-) -> dict[str, Any]:
+def stack(case: int, duration: float | None, record: bool, out: Path) -> dict[str, Any]:
     import psutil
 
     from udt_sitl.launcher import Stack, apply_overrides, run
@@ -72,13 +70,15 @@ def stack(
             except psutil.Error:
                 pass
 
-    res = run(s, out, record=record, during=sample, pin=pin)
+    res = run(s, out, record=record, during=sample)
     sm = res.summary
     sim_s = sm["sim_time_s"]
     return {
         "sim_time_s": sim_s,
         "wall_time_s": sm["wall_time_s"],
         "rtf": sm["rtf"],
+        "rtf_running": sm["rtf_running"],
+        "wall_startup_s": sm["wall_startup_s"],
         "mission_ok": sm["mission_ok"],
         "cpu_s": cpu,
         "program_rtf": {k: (sim_s / v if v > 0 else None) for k, v in cpu.items()},
@@ -95,11 +95,13 @@ def main() -> int:
     p.add_argument("--no-record", action="store_true")
     p.add_argument("--out", default="runs/bench")
     p.add_argument("--json", action="store_true")
-    p.add_argument(
-        "--no-pin", action="store_true", help="do not pin the three programs to one core"
-    )
     a = p.parse_args()
-    st = stack(a.case, a.duration, not a.no_record, Path(a.out), pin=False if a.no_pin else None)
+    st = stack(
+        a.case,
+        a.duration,
+        not a.no_record,
+        Path(a.out),
+    )
     pl = plant_alone(a.case, max(st["ticks"], 2500))
     result = {
         "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0]},
@@ -112,6 +114,9 @@ def main() -> int:
     else:
         print(
             f"whole stack, case {a.case}, full lockstep: {st['rtf']:.1f}x real time ({st['sim_time_s']:.1f} s sim in {st['wall_time_s']:.1f} s wall, mission_ok={st['mission_ok']})"
+        )
+        print(
+            f"  running (after {st['wall_startup_s']:.1f} s of start-up): {st['rtf_running']:.1f}x real time"
         )
         for k, v in st["cpu_s"].items():
             print(f"  {k:<10} cpu {v:6.2f} s  -> {st['program_rtf'][k]:.1f}x on its own")

@@ -157,7 +157,6 @@ class Stack:
         echo: Callable[[str], None] | None = None,
         offboard_via: Callable[[int], int] | None = None,
         extra_env: dict[str, str] | None = None,
-        pin: bool | None = None,
     ) -> None:
         if autopilot not in ("sim", "px4", "ardupilot"):
             raise LaunchError(f"unsupported autopilot {autopilot!r}: sim, px4 or ardupilot")
@@ -171,14 +170,6 @@ class Stack:
         self.offboard_via = offboard_via
         self.env = {**os.environ, "PYTHONUNBUFFERED": "1", **(extra_env or {})}
         self.programs: dict[str, Program] = {}
-        # In full lockstep only one of the three programs runs at a time: on one shared core a
-        # hand-over is a context switch, not a cross-core wake-up (about 17 us against 28 us
-        # for a loopback TCP round trip here). The launcher and its recorder keep the others.
-        self.pin_cpu: int | None = None
-        cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-        if (pin if pin is not None else not realtime) and len(cpus) > 1:
-            self.pin_cpu = cpus[-1]
-        self.pinned = False
         self.events: queue.Queue[tuple[str, str]] = queue.Queue()
         self.files = {
             "plant": self.out / "plant.jsonl",
@@ -220,17 +211,6 @@ class Stack:
         self.programs[name] = prog
         threading.Thread(target=self._reader, args=(prog,), daemon=True).start()
         return prog
-
-    def pin_now(self) -> None:
-        """Pin the three programs to one core, once they are past their start-up (imports and
-        PyBullet loading overlap on all cores; the lockstep chain then shares one)."""
-        if self.pin_cpu is None or self.pinned:
-            return
-        self.pinned = True
-        for prog in self.programs.values():
-            if prog.proc is not None and prog.proc.poll() is None:
-                with contextlib.suppress(OSError):
-                    os.sched_setaffinity(prog.proc.pid, {self.pin_cpu})
 
     def _reader(self, prog: Program) -> None:
         assert prog.proc is not None and prog.proc.stdout is not None
@@ -478,7 +458,6 @@ def run(
     during: Callable[[Stack], None] | None = None,
     offboard_via: Callable[[int], int] | None = None,
     until: str = "mission",
-    pin: bool | None = None,
 ) -> RunResult:
     """One whole run; refuses an infeasible pose before anything starts (ModelError)."""
     pose = desired_pose(scenario)  # raises before flight
@@ -523,8 +502,7 @@ def run(
             if recorder is not None:
                 recorder.add(new)
             if t_first_sim[0] is None and any(r.get("t", 0) > 0 for r in new):
-                t_first_sim[0] = time.monotonic()
-                stack.pin_now()  # sim time runs: every program is past its start-up
+                t_first_sim[0] = time.monotonic()  # sim time runs: start-up is over
             for r in new:
                 if r.get("p") == "companion/phase":
                     phase[0] = str(r.get("s"))
