@@ -188,9 +188,17 @@ class Stack:
     # -- start ----------------------------------------------------------------------------
     def start(self) -> None:
         try:
-            self._start_plant()
-            self._start_companion()
-            self._start_autopilot()
+            if self.autopilot == "ardupilot":
+                # ArduPilot serves MAVLink on tcp:5760 and steps nothing until a client connects.
+                self._start_plant()
+                self._start_autopilot()
+                self._start_companion()
+            else:
+                # The companion first: it listens without either peer, and its imports (filterpy
+                # pulls in scipy.stats) overlap the plant's PyBullet start-up.
+                self._start_companion()
+                self._start_plant()
+                self._start_autopilot()
         except BaseException:
             self.stop()
             raise
