@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Run the paper's six cases (and optional extra poses) in closed loop and print the README table.
 
-    .venv/bin/python tools/six_cases.py [--out runs/six] [--extra "45:10" "-75:-20"] [--markdown]
+    .venv/bin/python tools/six_cases.py [--out runs/six] [--extra 45:12 --extra=-75:-20] [--json]
 
 Each case is one full-lockstep `udt-sitl run`; the table compares the true steady-state contact
 force and thrust with the model (Table I) and lists settle time, slide and observer error.
@@ -65,7 +65,10 @@ def main() -> int:
     p.add_argument("--out", default="runs/six")
     p.add_argument("--cases", type=int, nargs="*", default=[1, 2, 3, 4, 5, 6])
     p.add_argument(
-        "--extra", nargs="*", default=[], help="extra poses BETA:ROLL (deg), on case 3's scenario"
+        "--extra",
+        action="append",
+        default=[],
+        help="an extra pose BETA:ROLL (deg) on case 3's scenario; repeat it; negative: --extra=-75:-20",
     )
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
