@@ -102,6 +102,11 @@ def plot(path: Path, out: Path) -> None:
         ax.set_ylabel(title)
         ax.grid(True, alpha=0.3)
         ax.legend(loc="upper left", fontsize=8, ncol=2)
+    if "/companion/force_des_n" in sc:
+        # On the ground the observer sees the ground's reaction as a large "external" force;
+        # scale the force panel to the push itself.
+        f_max = float(np.nanmax(sc["/companion/force_des_n"][1]))
+        axes[0].set_ylim(-0.5, 1.6 * f_max if f_max > 0 else 1.0)
     phases = texts.get("/companion/phase", [])
     for i, (t0, name) in enumerate(phases):
         t1 = phases[i + 1][0] if i + 1 < len(phases) else None
