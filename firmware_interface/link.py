@@ -59,6 +59,7 @@ __all__ = [
     "ParsedUrl",
     "mavlink2",
     "parse_url",
+    "wall_clock",
 ]
 
 
@@ -91,6 +92,14 @@ _UDP_RCVBUF = 4 * 1024 * 1024  # large enough for a burst of several thousand da
 _MAX_DATAGRAM = 65535
 _MAX_DATAGRAMS_PER_POLL = 4096  # bound one poll() under a flood; the rest waits in the socket
 _MAX_TCP_OUTBUF = 4 * 1024 * 1024  # a peer this far behind is not reading: fail loudly
+
+
+def wall_clock() -> float:
+    """Seconds on the monotonic wall clock, the one source of it outside the plant's pacing.
+
+    For I/O only: connect retries, lockstep and rendezvous timeouts, keep-alives, cost figures.
+    Sim time (the plant's microseconds) drives everything that estimates or controls."""
+    return time.monotonic()
 
 
 class LinkError(Exception):

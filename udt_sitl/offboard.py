@@ -41,7 +41,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from firmware_interface.dialects import Dialect, DialectError, get_dialect
-from firmware_interface.link import Dispatcher, HeartbeatMonitor, Link, LinkError
+from firmware_interface.link import Dispatcher, HeartbeatMonitor, Link, LinkError, wall_clock
 from firmware_interface.scenario import Scenario, ScenarioError, resolve
 from firmware_interface.signing import SigningConfig, SigningError, load_key
 from firmware_interface.tap import Tap
@@ -492,22 +492,22 @@ def _run(
     the keep-alive (MAVSDK's habit): when no IMU sample arrived for KEEPALIVE_S, the last
     setpoint is sent again, so PX4's offboard-loss timer (COM_OF_LOSS_T) never sees a gap while
     the mission runs, even if the IMU stream stalls."""
-    last_rx = time.monotonic()
+    last_rx = wall_clock()
     last_step = last_rx
     got_any = False
     mission = node.mission
     steps = node.steps
     while not mission.done:
         msgs = link.poll(KEEPALIVE_S / 2)
-        now = time.monotonic()
+        now = wall_clock()
         if msgs:
             got_any = True
             last_rx = now
             n0 = node.steps
-            t0 = time.perf_counter()
+            t0 = wall_clock()
             node.dispatcher.dispatch(msgs)
             if node.steps == n0 + 1:
-                cost.append(time.perf_counter() - t0)
+                cost.append(wall_clock() - t0)
         if node.steps != steps:
             steps = node.steps
             last_step = now

@@ -16,7 +16,6 @@ from __future__ import annotations
 import math
 import select
 import sys
-import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -38,7 +37,7 @@ from firmware_interface.autopilot.mixer import Mixer
 from firmware_interface.autopilot.offboard_api import GCS_RATES_HZ, ONBOARD_RATES_HZ, OffboardServer
 from firmware_interface.autopilot.params import AutopilotParams
 from firmware_interface.autopilot.sim_side import SimConnection
-from firmware_interface.link import Link
+from firmware_interface.link import Link, wall_clock
 from firmware_interface.px4_sim import Frame, SensorFields, decode, decode_hil_sensor
 from firmware_interface.scenario import Scenario
 from firmware_interface.signing import SigningConfig
@@ -615,10 +614,10 @@ class Autopilot:
         imu0 = mav.MAVLink_highres_imu_message(
             0, 0.0, 0.0, -self.g, 0.0, 0.0, 0.0, b[0], b[1], b[2], p_hpa, 0.0, 0.0, 20.0, 0x1FFF, 0
         )
-        deadline = time.monotonic() + _RENDEZVOUS_S
+        deadline = wall_clock() + _RENDEZVOUS_S
         next_send = 0.0
         while self.companion_stamp_ms < 0:
-            now = time.monotonic()
+            now = wall_clock()
             if now >= deadline:
                 print(
                     f"udt-autopilot: no companion answered within {_RENDEZVOUS_S:.0f} s; "
@@ -640,9 +639,9 @@ class Autopilot:
     def _wait_companion(self, stamp_ms: int) -> None:
         """Block until the companion's setpoint for stamp_ms arrived (companion lockstep)."""
         srv = self.servers[0]
-        deadline = time.monotonic() + self.companion_timeout_s
+        deadline = wall_clock() + self.companion_timeout_s
         while self.companion_stamp_ms < stamp_ms:
-            remaining = deadline - time.monotonic()
+            remaining = deadline - wall_clock()
             if remaining <= 0.0:
                 # Give up on it: the sim-time offboard-loss failsafe takes over; a new
                 # setpoint re-enables the lockstep.

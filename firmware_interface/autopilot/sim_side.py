@@ -18,7 +18,7 @@ import time
 
 from pymavlink.dialects.v20 import common as mav
 
-from firmware_interface.link import parse_url
+from firmware_interface.link import parse_url, wall_clock
 from firmware_interface.px4_sim import (
     HIL_ACTUATOR_CONTROLS_LOCKSTEP,
     MAV_CMD_SET_MESSAGE_INTERVAL,
@@ -109,7 +109,7 @@ class SimConnection:
 
     def connect(self, timeout_s: float) -> None:
         """Retry until the plant listens (PX4 retries its connect the same way)."""
-        deadline = time.monotonic() + timeout_s
+        deadline = wall_clock() + timeout_s
         last: OSError | None = None
         while True:
             try:
@@ -117,7 +117,7 @@ class SimConnection:
                 break
             except OSError as exc:
                 last = exc
-                if time.monotonic() >= deadline:
+                if wall_clock() >= deadline:
                     raise SimConnectError(
                         f"no simulator listening on tcp:{self.host}:{self.port} after "
                         f"{timeout_s:.0f} s ({last})"
