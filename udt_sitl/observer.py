@@ -469,7 +469,24 @@ class _SteadyGain:
         kf.x = x + self.K @ (z - self.H @ x)
 
 
-class KalmanWrenchObserver:
+class _Observer:
+    """What both observers share: the input conversion (``_Inputs``) and its hover calibration."""
+
+    io: _Inputs
+
+    def start_calibration(self, t_us: int) -> None:
+        self.io.start_calibration(t_us)
+
+    @property
+    def calibrating(self) -> bool:
+        return self.io.calibrating
+
+    @property
+    def calibrated(self) -> bool:
+        return self.io.calibrated
+
+
+class KalmanWrenchObserver(_Observer):
     """The Kalman wrench observer on filterpy (two filters: translational W, rotational B).
 
     ``steady_state_gain`` (default on) switches each filter to its converged gain once the
@@ -506,17 +523,6 @@ class KalmanWrenchObserver:
             dt, self.io.J, c.q_rate, c.q_torque
         )
         self._dt_cached = dt
-
-    def start_calibration(self, t_us: int) -> None:
-        self.io.start_calibration(t_us)
-
-    @property
-    def calibrating(self) -> bool:
-        return self.io.calibrating
-
-    @property
-    def calibrated(self) -> bool:
-        return self.io.calibrated
 
     def update(
         self,
@@ -588,7 +594,7 @@ class KalmanWrenchObserver:
         return io.finish(t_us, xt[3:6, 0].copy(), xr[3:6, 0].copy(), R, joint_rad)
 
 
-class HybridWrenchObserver:
+class HybridWrenchObserver(_Observer):
     """Tomic's hybrid observer (force from acceleration, torque from momentum)."""
 
     def __init__(self, scenario: Scenario) -> None:
@@ -633,17 +639,6 @@ class HybridWrenchObserver:
             np.array([e0, e1, e2]),
             np.array([k * (l0 - e0), k * (l1 - e1), k * (l2 - e2)]),
         )
-
-    def start_calibration(self, t_us: int) -> None:
-        self.io.start_calibration(t_us)
-
-    @property
-    def calibrating(self) -> bool:
-        return self.io.calibrating
-
-    @property
-    def calibrated(self) -> bool:
-        return self.io.calibrated
 
     def update(
         self,
