@@ -192,9 +192,11 @@ def test_both_directions_reply_reaches_the_client() -> None:
                     else:
                         replies.append(data)
             assert sorted(replies) == sorted(b"pong%d" % k for k in range(50))
-            assert proxy.stats["down"].forwarded == 50
         finally:
             proxy.stop()
+        # The proxy's thread counts a datagram after its sendto, so the client can hold the
+        # 50th reply before the count does: read the counter once the thread has joined.
+        assert proxy.stats["down"].forwarded == 50
     server.close()
     client.close()
 
