@@ -9,8 +9,6 @@ Truth comes from the plant's record file (plant/truth/quat_w_b), never from the 
 from __future__ import annotations
 
 import math
-import re
-import selectors
 import socket
 import subprocess
 import sys
@@ -20,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sim_process import start_udt_sim
 
 from firmware_interface import frames
 from firmware_interface.tap import read_records
@@ -37,7 +36,6 @@ pytestmark = pytest.mark.integration
 # Wall-clock budget for one expected event on a loaded 2-core machine; the test waits on the
 # event itself, a fast machine never waits this long.
 WAIT_S = 20.0
-LISTEN = re.compile(r"udt-sim: listening on tcp:([\d.]+):(\d+) \(px4\)")
 
 
 def free_udp_port() -> int:
@@ -56,23 +54,7 @@ def wait_until(cond: Callable[[], bool], what: str, timeout_s: float = WAIT_S) -
 
 
 def start_plant(tmp: Path, *extra: str) -> tuple[subprocess.Popen[str], int]:
-    argv = [sys.executable, "-c", "import sys; from sim.cli import main; sys.exit(main())"]
-    argv += ["--autopilot", "px4", "--port", "0", "--scenario", str(tmp / "scenario.toml"), *extra]
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    assert proc.stdout is not None
-    sel = selectors.DefaultSelector()
-    sel.register(proc.stdout, selectors.EVENT_READ)
-    deadline = time.monotonic() + WAIT_S
-    while time.monotonic() < deadline:
-        if sel.select(deadline - time.monotonic()):
-            line = proc.stdout.readline()
-            m = LISTEN.search(line)
-            if m:
-                return proc, int(m.group(2))
-            if not line:
-                break
-    proc.kill()
-    raise AssertionError(f"udt-sim did not report its port: {proc.communicate()[0][-2000:]}")
+    return start_udt_sim("px4", tmp / "scenario.toml", *extra, timeout_s=WAIT_S, merge_stderr=True)
 
 
 def start_autopilot(tmp: Path, sim_port: int, off_port: int, *extra: str) -> subprocess.Popen[str]:

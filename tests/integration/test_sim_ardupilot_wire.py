@@ -7,16 +7,15 @@ import itertools
 import json
 import math
 import re
-import selectors
 import signal
 import socket
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from sim_process import start_udt_sim
 
 from firmware_interface.ardupilot_json import build_servo_packet
 from firmware_interface.tap import read_records, series
@@ -33,33 +32,7 @@ LISTEN = re.compile(r"udt-sim: listening on udp:([\d.]+):(\d+) \(ardupilot\)")
 def _start(tmp_path: Path, *extra: str) -> tuple[subprocess.Popen[str], int]:
     scen = tmp_path / "scenario.toml"
     scen.write_text('base = "case3"\n[run]\nlockstep_timeout_s = 5.0\n')
-    argv = [
-        sys.executable,
-        "-c",
-        "import sys; from sim.cli import main; sys.exit(main())",
-        "--autopilot",
-        "ardupilot",
-        "--port",
-        "0",
-        "--scenario",
-        str(scen),
-        *extra,
-    ]
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    assert proc.stdout is not None
-    sel = selectors.DefaultSelector()
-    sel.register(proc.stdout, selectors.EVENT_READ)
-    deadline = time.monotonic() + WAIT_S
-    while time.monotonic() < deadline:
-        if sel.select(deadline - time.monotonic()):
-            line = proc.stdout.readline()
-            m = LISTEN.search(line)
-            if m:
-                return proc, int(m.group(2))
-            if not line:
-                break
-    proc.kill()
-    raise AssertionError(f"udt-sim did not print its listening line; stderr: {proc.stderr.read()}")
+    return start_udt_sim("ardupilot", scen, *extra, timeout_s=WAIT_S)
 
 
 class FakeArduPilot:

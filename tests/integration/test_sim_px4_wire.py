@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 import re
-import selectors
 import socket
 import subprocess
 import sys
@@ -18,6 +17,7 @@ from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import common as mav
+from sim_process import start_udt_sim
 
 from firmware_interface import frames
 
@@ -26,40 +26,13 @@ pytestmark = pytest.mark.integration
 # Wall-clock budget for any one expected event on a loaded 2-core machine (PyBullet start-up
 # is ~0.5 s); tests wait on the event itself, so a fast machine never waits this long.
 WAIT_S = 15.0
-LISTEN = re.compile(r"udt-sim: listening on tcp:([\d.]+):(\d+) \(px4\)")
 PERIOD_US = 4000  # 250 Hz HIL_SENSOR (sensors.imu_rate_hz)
 
 
 def _start(tmp_path: Path, *extra: str, toml: str = "") -> tuple[subprocess.Popen[str], int]:
     scen = tmp_path / "scenario.toml"
     scen.write_text('base = "case3"\n' + toml)
-    argv = [
-        sys.executable,
-        "-c",
-        "import sys; from sim.cli import main; sys.exit(main())",
-        "--autopilot",
-        "px4",
-        "--port",
-        "0",
-        "--scenario",
-        str(scen),
-        *extra,
-    ]
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    assert proc.stdout is not None
-    sel = selectors.DefaultSelector()
-    sel.register(proc.stdout, selectors.EVENT_READ)
-    deadline = time.monotonic() + WAIT_S
-    while time.monotonic() < deadline:
-        if sel.select(deadline - time.monotonic()):
-            line = proc.stdout.readline()
-            m = LISTEN.search(line)
-            if m:
-                return proc, int(m.group(2))
-            if not line:
-                break
-    proc.kill()
-    raise AssertionError(f"udt-sim did not print its listening line; stderr: {proc.stderr.read()}")
+    return start_udt_sim("px4", scen, *extra, timeout_s=WAIT_S)
 
 
 class FakePx4:
