@@ -485,6 +485,33 @@ class _Observer:
     def calibrated(self) -> bool:
         return self.io.calibrated
 
+    def _inputs(
+        self,
+        t_us: int,
+        accel_frd: Vec,
+        gyro_frd: Vec,
+        vel_ned: Vec,
+        q_ned_frd: Vec,
+        motor_cmds: Vec | None,
+        thrust_n: float | None,
+        rotor_wrench: tuple[float, Vec] | None,
+        body_inputs: BodyInputs | None,
+    ) -> tuple[float, tuple[Vec, Vec, Vec, Mat, float, Vec]]:
+        """The sample's time step and its inputs in the internal frames (``_Inputs.convert``)."""
+        io = self.io
+        dt = io.dt(t_us)
+        return dt, io.convert(
+            accel_frd,
+            gyro_frd,
+            vel_ned,
+            q_ned_frd,
+            motor_cmds,
+            thrust_n,
+            dt,
+            rotor_wrench,
+            body_inputs,
+        )
+
 
 class KalmanWrenchObserver(_Observer):
     """The Kalman wrench observer on filterpy (two filters: translational W, rotational B).
@@ -541,15 +568,14 @@ class KalmanWrenchObserver(_Observer):
         motor commands through the rotor model, else the commanded collective thrust.
         ``body_inputs``: ``body_inputs_from_wire`` of the same telemetry, if the caller has it."""
         io = self.io
-        dt = io.dt(t_us)
-        a_b, w_b, v_w, R, T, tau = io.convert(
+        dt, (a_b, w_b, v_w, R, T, tau) = self._inputs(
+            t_us,
             accel_frd,
             gyro_frd,
             vel_ned,
             q_ned_frd,
             motor_cmds,
             thrust_n,
-            dt,
             rotor_wrench,
             body_inputs,
         )
@@ -657,15 +683,14 @@ class HybridWrenchObserver(_Observer):
         motor commands through the rotor model, else the commanded collective thrust.
         ``body_inputs``: ``body_inputs_from_wire`` of the same telemetry, if the caller has it."""
         io = self.io
-        dt = io.dt(t_us)
-        a_b, w_b, _v, R, T, tau = io.convert(
+        dt, (a_b, w_b, _v, R, T, tau) = self._inputs(
+            t_us,
             accel_frd,
             gyro_frd,
             vel_ned,
             q_ned_frd,
             motor_cmds,
             thrust_n,
-            dt,
             rotor_wrench,
             body_inputs,
         )
