@@ -391,6 +391,13 @@ class AutopilotConfig:
         "",
         desc="hold each control period until the companion answered (set by the launcher)",
     )
+    companion_pipeline: bool = _p(
+        True,
+        "",
+        desc="companion lockstep pipelined: the setpoint answering a HIGHRES_IMU applies from "
+        "the next HIGHRES_IMU tick, the sim running on while the companion computes (one "
+        "companion period of latency); false: from the tick after it, the sim waiting",
+    )
     # Well below run.lockstep_timeout_s: when the companion dies the autopilot must give up on
     # it (and fly its failsafe) before the plant gives up on the autopilot.
     companion_timeout_s: float = _p(

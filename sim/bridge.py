@@ -383,6 +383,7 @@ class Px4Bridge:
         port: int = 4560,
         timeout_s: float = 2.0,
         hooks: tuple[Hook, ...] = (),
+        pipeline: bool = False,
     ) -> None:
         self.plant = plant
         self.pacer = pacer
@@ -390,6 +391,12 @@ class Px4Bridge:
         self.port = port
         self.timeout_s = timeout_s
         self.hooks = hooks
+        #: Pipelined lockstep (docs/INTERFACES.md): step t_k -> t_k+1 with the answer to the
+        #: HIL_SENSOR of t_k-1 (one sensor period of actuator latency), so the physics of a tick
+        #: runs while the autopilot computes the answer to the last sample. Only for an autopilot
+        #: that answers every HIL_SENSOR in order (udt-autopilot); PX4 may answer two samples
+        #: with one message and would then stall the lockstep.
+        self.pipeline = pipeline
         self.packer = MavlinkPacker(PLANT_SYSID, PLANT_COMPID)
         self.encoder = Px4Encoder(plant, self.packer)
         self.parser = FrameParser()
@@ -401,6 +408,9 @@ class Px4Bridge:
         self._answered = False
         self._first_sent_us = -1
         self._last_sent_us = -1
+        self._expect_us = -1  # the HIL_SENSOR whose answer the next step uses
+        self._applied_us = -1  # the stamp of the answer in _motors / _servo
+        self._early: tuple[int, float, float, float, float, float] | None = None
         self._motors = [0.0, 0.0, 0.0, 0.0]
         self._servo = 0.0
         self._channel = plant.scenario.arm.channel
@@ -482,9 +492,22 @@ class Px4Bridge:
         t = plant.time_us
         if self._first_sent_us < 0:
             self._first_sent_us = t
+        prev = self._last_sent_us
         self._last_sent_us = t
         self.counters.ticks += 1
         self._send(data)
+        if self.pipeline and self._lockstep and prev >= 0:
+            # the next step uses the answer to the sample before this one
+            self._expect_us = prev
+            if self._applied_us == prev:
+                self._answered = True  # (entering the lockstep: that answer held one more step)
+            else:
+                e = self._early
+                if e is not None and e[0] == prev:
+                    self._early = None
+                    self._apply(e[1], e[2], e[3], e[4], e[5], prev)
+        else:
+            self._expect_us = t
         for h in self.hooks:
             h(plant)
 
@@ -549,27 +572,37 @@ class Px4Bridge:
             if wall_s() >= deadline:
                 raise LockstepTimeoutError(
                     f"lockstep timeout: no HIL_ACTUATOR_CONTROLS within run.lockstep_timeout_s = "
-                    f"{self.timeout_s:g} s after HIL_SENSOR time_usec {self._last_sent_us}"
+                    f"{self.timeout_s:g} s for HIL_SENSOR time_usec {self._expect_us}"
                 )
 
     # ---- handlers ----
     def _on_actuator_controls(self, fr: Frame) -> None:
         a = decode_hil_actuator_controls(fr.payload)
-        # An answer to a HIL_SENSOR older than the last one we sent (free-run backlog, or a
-        # second answer to the same tick) must not step the world again.
-        if self._first_sent_us <= a.time_usec < self._last_sent_us:
+        t = a.time_usec
+        # An answer to a HIL_SENSOR older than the one the next step uses (free-run backlog, or
+        # a second answer to the same tick) must not step the world again.
+        if self._first_sent_us <= t < self._expect_us or (t == self._applied_us and self._lockstep):
             self.counters.stale_answers += 1
             return
         self.counters.answers += 1
         c = a.controls
-        m = self._motors
-        if a.mode & MODE_FLAG_SAFETY_ARMED:
-            m[0], m[1], m[2], m[3] = c[0], c[1], c[2], c[3]
-        else:
-            m[0] = m[1] = m[2] = m[3] = 0.0
-        self._servo = c[self._channel]
-        self._answered = True
+        armed = a.mode & MODE_FLAG_SAFETY_ARMED
+        c0, c1, c2, c3 = (c[0], c[1], c[2], c[3]) if armed else (0.0, 0.0, 0.0, 0.0)
+        servo = c[self._channel]
+        if self.pipeline and self._lockstep and t > self._expect_us:
+            # pipelined: the answer to the newest sample, ahead of the one the next step uses
+            # (both can come in one read); kept until it is the one
+            self._early = (t, c0, c1, c2, c3, servo)
+            return
+        self._apply(c0, c1, c2, c3, servo, t)
         self._lockstep = True
+
+    def _apply(self, c0: float, c1: float, c2: float, c3: float, servo: float, t: int) -> None:
+        m = self._motors
+        m[0], m[1], m[2], m[3] = c0, c1, c2, c3
+        self._servo = servo
+        self._applied_us = t
+        self._answered = True
 
     def _on_command_long(self, fr: Frame) -> None:
         f = decode(fr).fields

@@ -1,12 +1,15 @@
 """``udt-sim``: the plant as a simulator server for PX4 / the simulated autopilot or ArduPilot.
 
     udt-sim --autopilot px4|ardupilot [--port P] [--case N | --scenario FILE]
-            [--lockstep | --speed X] [--duration S] [--gui] [--seed K] [--record-to FILE]
+            [--lockstep | --speed X] [--pipeline] [--duration S] [--gui] [--seed K]
+            [--record-to FILE]
 
 Prints exactly one ``udt-sim: listening on tcp:HOST:PORT (px4)`` (or ``udp:...(ardupilot)``)
 line once it listens, then one status line per sim second. Pacing: real time times ``--speed``
 (default ``run.speed``, 1) unless ``--lockstep`` (unpaced: step as soon as the autopilot
-answers). Exit codes: 0 at ``--duration``, 2 bad arguments or scenario values, 3 lockstep
+answers). ``--pipeline`` (px4 only) steps each period with the answer to the sample before
+the last one, the physics running while the autopilot computes (one sensor period of actuator
+latency; only for an autopilot that answers every HIL_SENSOR, i.e. udt-autopilot). Exit codes: 0 at ``--duration``, 2 bad arguments or scenario values, 3 lockstep
 timeout, 4 autopilot gone, 1 anything else (PROTOCOLS.md sections 1 and 3).
 """
 
@@ -41,6 +44,11 @@ def _parser() -> argparse.ArgumentParser:
     pace = p.add_mutually_exclusive_group()
     pace.add_argument("--lockstep", action="store_true", help="unpaced: step on every answer")
     pace.add_argument("--speed", type=float, default=None, help="real-time speed factor")
+    p.add_argument(
+        "--pipeline",
+        action="store_true",
+        help="pipelined lockstep (px4): one sensor period of actuator latency; udt-autopilot only",
+    )
     p.add_argument("--duration", type=float, default=None, help="sim seconds (run.duration_s)")
     p.add_argument("--gui", action="store_true", help="PyBullet GUI")
     p.add_argument("--seed", type=int, default=None, help="random seed (run.seed)")
@@ -107,6 +115,7 @@ def main(argv: list[str] | None = None) -> int:
                 port=port,
                 timeout_s=run.lockstep_timeout_s,
                 hooks=tuple(hooks),
+                pipeline=args.pipeline,
             )
             port = bridge.listen()
             print(f"udt-sim: listening on tcp:{args.host}:{port} (px4)", flush=True)

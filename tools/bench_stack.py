@@ -55,25 +55,47 @@ def stack(case: int, duration: float | None, record: bool, out: Path) -> dict[st
 
     s = apply_overrides(load_case(case), duration_s=duration)
     cpu: dict[str, float] = {}
+    samples: list[tuple[float, dict[str, float]]] = []  # (wall, cpu so far) per look
+    me = psutil.Process()
+    procs: dict[str, psutil.Process] = {}
+    last = [0.0]
 
     def sample(st: Stack) -> None:
+        # every 0.2 s, each program's own process only (its pid is the Python interpreter): a
+        # scan of /proc for children at every 50 ms look cost the launcher ~60 us per tick
+        now = time.monotonic()
+        if now - last[0] < 0.2:
+            return
+        last[0] = now
+        mt = me.cpu_times()
+        cpu["launcher"] = mt.user + mt.system
         for name, prog in st.programs.items():
             if prog.proc is None or prog.proc.poll() is not None:
                 continue
             try:
-                p = psutil.Process(prog.proc.pid)
-                total = sum(
-                    c.cpu_times().user + c.cpu_times().system
-                    for c in [p, *p.children(recursive=True)]
-                )
-                cpu[name] = max(cpu.get(name, 0.0), total)
+                p = procs.get(name)
+                if p is None:
+                    p = procs[name] = psutil.Process(prog.proc.pid)
+                ct = p.cpu_times()
+                cpu[name] = max(cpu.get(name, 0.0), ct.user + ct.system)
+                cpu[name + ".sys"] = max(cpu.get(name + ".sys", 0.0), ct.system)
             except psutil.Error:
                 pass
+        samples.append((now, dict(cpu)))
 
+    t0 = time.monotonic()
     res = run(s, out, record=record, during=sample)
     sm = res.summary
     sim_s = sm["sim_time_s"]
+    # CPU while sim time ran: from the last look before start-up ended to the last look
+    t_run = t0 + sm["wall_startup_s"]
+    before = [c for w, c in samples if w <= t_run]
+    start = before[-1] if before else {}
+    ticks = round(sim_s * s.sensors.imu_rate_hz)
+    running_cpu = {k: v - start.get(k, 0.0) for k, v in cpu.items()}
     return {
+        "cpu_running_s": running_cpu,
+        "cpu_running_us_per_tick": {k: 1e6 * v / ticks for k, v in running_cpu.items()},
         "sim_time_s": sim_s,
         "wall_time_s": sm["wall_time_s"],
         "rtf": sm["rtf"],
@@ -119,7 +141,13 @@ def main() -> int:
             f"  running (after {st['wall_startup_s']:.1f} s of start-up): {st['rtf_running']:.1f}x real time"
         )
         for k, v in st["cpu_s"].items():
-            print(f"  {k:<10} cpu {v:6.2f} s  -> {st['program_rtf'][k]:.1f}x on its own")
+            if k.endswith(".sys"):
+                continue
+            print(
+                f"  {k:<10} cpu {v:6.2f} s  -> {st['program_rtf'][k]:.1f}x on its own; "
+                f"running {st['cpu_running_us_per_tick'][k]:.0f} us per tick "
+                f"({st['cpu_running_us_per_tick'].get(k + '.sys', 0.0):.0f} in the kernel)"
+            )
         print(
             f"plant alone (in process):         {pl['rtf']:.1f}x real time ({pl['us_per_tick']:.0f} us per 4 ms tick)"
         )

@@ -43,6 +43,7 @@ from udt_sitl.summary import desired_pose, json_safe, summarize
 
 LISTEN_RE = re.compile(r"udt-sim: listening on (tcp|udp):([\d.]+):(\d+)")
 START_TIMEOUT_S = 60.0
+LOCKSTEP_MODES = ("pipelined", "exact")
 
 
 class LaunchError(RuntimeError):
@@ -157,15 +158,24 @@ class Stack:
         echo: Callable[[str], None] | None = None,
         offboard_via: Callable[[int], int] | None = None,
         extra_env: dict[str, str] | None = None,
+        lockstep: str = "pipelined",
     ) -> None:
         if autopilot not in ("sim", "px4", "ardupilot"):
             raise LaunchError(f"unsupported autopilot {autopilot!r}: sim, px4 or ardupilot")
+        if lockstep not in LOCKSTEP_MODES:
+            raise LaunchError(f"unsupported lockstep {lockstep!r}: {' or '.join(LOCKSTEP_MODES)}")
         self.scenario = scenario
         self.out = Path(out_dir)
         self.out.mkdir(parents=True, exist_ok=True)
         self.autopilot = autopilot
         self.realtime = realtime
         self.speed = speed
+        # Pipelined lockstep (docs/INTERFACES.md) needs an autopilot that answers every
+        # HIL_SENSOR in order: udt-autopilot does, PX4 need not, ArduPilot has its own protocol.
+        self.lockstep = "exact" if autopilot != "sim" else lockstep
+        if self.lockstep == "exact" and scenario.autopilot.companion_pipeline:
+            scenario = scenario.override({"autopilot.companion_pipeline": False})
+            self.scenario = scenario
         self.echo = echo
         self.offboard_via = offboard_via
         self.env = {**os.environ, "PYTHONUNBUFFERED": "1", **(extra_env or {})}
@@ -266,6 +276,8 @@ class Stack:
             str(self.scenario_file),
         ]
         argv += ["--speed", str(self.speed)] if self.realtime else ["--lockstep"]
+        if self.lockstep == "pipelined" and ap == "px4":
+            argv += ["--pipeline"]
         argv += ["--duration", str(s.run.duration_s), "--seed", str(s.run.seed)]
         argv += ["--record-to", str(self.files["plant"])]
         self._spawn("plant", argv)
@@ -466,6 +478,7 @@ def run(
     during: Callable[[Stack], None] | None = None,
     offboard_via: Callable[[int], int] | None = None,
     until: str = "mission",
+    lockstep: str = "pipelined",
 ) -> RunResult:
     """One whole run; refuses an infeasible pose before anything starts (ModelError)."""
     pose = desired_pose(scenario)  # raises before flight
@@ -492,6 +505,7 @@ def run(
         speed=speed,
         echo=echo,
         offboard_via=offboard_via,
+        lockstep=lockstep,
     )
     tails = {k: Tail(p) for k, p in stack.files.items()}
     records: list[dict[str, Any]] = []
@@ -570,6 +584,7 @@ def run(
     running = wall - (t_run0 - t_wall0)
     summary["rtf_running"] = summary["sim_time_s"] / running if running > 0 else float("nan")
     summary["returncodes"] = codes
+    summary["lockstep"] = "realtime" if realtime else stack.lockstep
     summary["force_model_n"] = float(pose.force_n)
     (out / "summary.json").write_text(json.dumps(json_safe(summary), indent=2) + "\n")
     return RunResult(summary, codes, out, {n: p.lines for n, p in stack.programs.items()})
@@ -613,6 +628,14 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--speed", type=float, default=1.0, help="real-time speed factor with --realtime"
+    )
+    p.add_argument(
+        "--lockstep",
+        choices=LOCKSTEP_MODES,
+        default="pipelined",
+        help="full lockstep with the simulated autopilot: pipelined (default; one sensor period "
+        "of actuator latency and one companion period of setpoint latency, the three programs "
+        "computing at once) or exact (PX4's timing: each answer applies to the next step)",
     )
     p.add_argument("--no-record", action="store_true", help="no Rerun recording")
     p.add_argument(
@@ -674,6 +697,7 @@ def run_from_args(args: argparse.Namespace) -> int:
         speed=args.speed,
         spawn=args.spawn,
         record=not args.no_record,
+        lockstep=getattr(args, "lockstep", "pipelined"),
         echo=(lambda line: print(line, file=sys.stderr)) if args.verbose else None,
         progress=lambda line: print(f"udt-sitl: {line}", file=sys.stderr, flush=True),
     )

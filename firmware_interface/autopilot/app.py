@@ -34,7 +34,12 @@ from firmware_interface.autopilot.estimator import (
     quat_to_rot9,
 )
 from firmware_interface.autopilot.mixer import Mixer
-from firmware_interface.autopilot.offboard_api import GCS_RATES_HZ, ONBOARD_RATES_HZ, OffboardServer
+from firmware_interface.autopilot.offboard_api import (
+    GCS_RATES_HZ,
+    M_HIGHRES_IMU,
+    ONBOARD_RATES_HZ,
+    OffboardServer,
+)
 from firmware_interface.autopilot.params import AutopilotParams
 from firmware_interface.autopilot.sim_side import SimConnection
 from firmware_interface.link import Link, wall_clock
@@ -108,6 +113,7 @@ class Autopilot:
         self.att_ctl = AttitudeController(J, self.params)
         self.pos_ctl = PositionController(sc.mass_total_kg, self.mixer.thrust_max_n, g, self.params)
         self.lockstep_companion = lockstep_companion or sc.autopilot.companion_lockstep
+        self.companion_pipeline = sc.autopilot.companion_pipeline
         self.companion_timeout_s = sc.autopilot.companion_timeout_s
         self.tap = Tap(record_to, source="autopilot")
         # state
@@ -141,6 +147,9 @@ class Autopilot:
         # companion lockstep
         self.companion_stamp_ms = -1
         self.companion_active = False
+        # pipelined companion lockstep: the HIGHRES_IMU stamp whose answer the next HIGHRES_IMU
+        # tick waits for (None: nothing outstanding)
+        self._await_ms: int | None = None
         self.companion_timeouts = 0
         self._counter_base: dict[str, dict[str, int]] = {}
         # estimator error against truth (report only)
@@ -150,7 +159,6 @@ class Autopilot:
         self.err_pos_sq = 0.0
         self.err_n = 0
         self._last_record_us = -(1 << 62)
-        self._truth_frame: Frame | None = None
         self._last_counters_us = -(1 << 62)
         self.servers: list[OffboardServer] = []
         self.sim: SimConnection | None = None
@@ -287,7 +295,9 @@ class Autopilot:
         if mid == _MSG_HIL_GPS:
             self._on_gps(decode(f).fields)
         elif mid == _MSG_HIL_STATE_QUATERNION:
-            self._truth_frame = f  # decoded only when compared (50 Hz), not at its 200 Hz
+            # the plant's truth of this tick (it follows the tick's HIL_SENSOR): compared with
+            # the estimate of the same sim time, for the report only
+            self._on_truth(decode(f).fields)
         elif mid == _MSG_NAMED_VALUE_FLOAT:
             m = decode(f).fields
             if str(m["name"]) == "ARM_JOINT":
@@ -325,11 +335,29 @@ class Autopilot:
 
     def _on_truth(self, m: dict[str, Any]) -> None:
         q = m["attitude_quaternion"]
-        self.truth_q = (q[0], q[1], q[2], q[3])
+        tq = self.truth_q = (q[0], q[1], q[2], q[3])
         p = frames.geodetic_to_ned(
             m["lat"] * 1e-7, m["lon"] * 1e-7, m["alt"] * 1e-3, *self.pos.home
         )
-        self.truth_pos = [float(p[0]), float(p[1]), float(p[2])]
+        tp = self.truth_pos = [float(p[0]), float(p[1]), float(p[2])]
+        e = self.att.q
+        d = abs(e[0] * tq[0] + e[1] * tq[1] + e[2] * tq[2] + e[3] * tq[3])
+        ang = 2.0 * math.acos(min(1.0, d))
+        pp = self.pos.pos
+        e2 = (pp[0] - tp[0]) ** 2 + (pp[1] - tp[1]) ** 2 + (pp[2] - tp[2]) ** 2
+        if self.commander.armed:
+            self.err_att_sq += ang * ang
+            self.err_pos_sq += e2
+            self.err_n += 1
+        tap = self.tap
+        if tap.enabled:  # at the truth's rate (HIL_STATE_INTERVAL_US), stamped with its tick
+            tap.log_many(
+                self.t_us,
+                (
+                    ("autopilot/est/att_err_deg", math.degrees(ang)),
+                    ("autopilot/est/pos_err_m", math.sqrt(e2)),
+                ),
+            )
 
     def tick(self, payload: bytes) -> None:
         s = decode_hil_sensor(payload)
@@ -386,6 +414,17 @@ class Autopilot:
         if fu & _F_BARO:
             seen["baro"] = t
             pos.baro(t, s.abs_pressure_hpa)
+        await_ms = self._await_ms
+        if (
+            await_ms is not None
+            and self.servers
+            and self.servers[0].streams.is_due(M_HIGHRES_IMU, t)
+        ):
+            # Pipelined companion lockstep: this tick sends the next HIGHRES_IMU, so the answer
+            # to the last one applies from here (docs/INTERFACES.md); read the companion now.
+            self._await_ms = None
+            if self.companion_active:
+                self._wait_companion(await_ms)
         c = self.commander
         alt = self.home_ned[2] - pos.pos[2]
         c.update(t, alt, pos.vel, self.thrust_u, self.pos_ctl.hover_u)
@@ -504,38 +543,21 @@ class Autopilot:
         if t - self._last_record_us < _RECORD_US:
             return
         self._last_record_us = t
-        tf = self._truth_frame
-        if tf is not None:
-            self._truth_frame = None
-            self._on_truth(decode(tf).fields)
-        tq = self.truth_q
-        ang = e2 = 0.0
-        if tq is not None:
-            q = self.att.q
-            d = abs(q[0] * tq[0] + q[1] * tq[1] + q[2] * tq[2] + q[3] * tq[3])
-            ang = 2.0 * math.acos(min(1.0, d))
-            tp = self.truth_pos
-            assert tp is not None
-            pp = self.pos.pos
-            e2 = (pp[0] - tp[0]) ** 2 + (pp[1] - tp[1]) ** 2 + (pp[2] - tp[2]) ** 2
-            if self.commander.armed:
-                self.err_att_sq += ang * ang
-                self.err_pos_sq += e2
-                self.err_n += 1
         tap = self.tap
         if not tap.enabled:
             return
-        c = self.commander
         pp = self.pos.pos
-        tap.log(t, "autopilot/armed", 1 if c.armed else 0)
-        tap.log(t, "autopilot/est/pos_w", [pp[0], -pp[1], -pp[2]])
         q = self.att.q
-        tap.log(t, "autopilot/est/quat_w_b", [q[0], q[1], -q[2], -q[3]])
-        tap.log(t, "autopilot/motors", list(self.motors))
-        tap.log(t, "autopilot/thrust_u", self.thrust_u)
-        if tq is not None:
-            tap.log(t, "autopilot/est/att_err_deg", math.degrees(ang))
-            tap.log(t, "autopilot/est/pos_err_m", math.sqrt(e2))
+        tap.log_many(  # the lines of five log calls, without a dict and json.dumps each
+            t,
+            (
+                ("autopilot/armed", 1 if self.commander.armed else 0),
+                ("autopilot/est/pos_w", (pp[0], -pp[1], -pp[2])),
+                ("autopilot/est/quat_w_b", (q[0], q[1], -q[2], -q[3])),
+                ("autopilot/motors", tuple(self.motors)),
+                ("autopilot/thrust_u", self.thrust_u),
+            ),
+        )
         if t - self._last_counters_us >= 1_000_000:
             self._last_counters_us = t
             for srv in self.servers:
@@ -556,12 +578,18 @@ class Autopilot:
     def run(self, sim: SimConnection) -> int:
         self.sim = sim
         self.tap.text(0, "autopilot/mode", self.commander.mode.name, why="boot")
-        fds = [sim.fileno(), *[s.link.fileno() for s in self.servers]]
+        all_fds = [sim.fileno(), *[s.link.fileno() for s in self.servers]]
+        # In pipelined companion lockstep the onboard link is read only at the wait points (the
+        # HIGHRES_IMU ticks), so what the companion sends takes effect at a sim time that does
+        # not depend on when it arrived: the run stays deterministic.
+        gated = [fd for fd in all_fds if not self.servers or fd != self.servers[0].link.fileno()]
         by_fd = {s.link.fileno(): s for s in self.servers}
         from firmware_interface.autopilot.sim_side import SimClosedError
 
         try:
             while True:
+                pipelined = self.companion_active and self.companion_pipeline
+                fds = gated if pipelined else all_fds
                 r, _, _ = select.select(fds, [], [], 1.0)
                 for fd in r:
                     srv = by_fd.get(fd)
@@ -593,7 +621,10 @@ class Autopilot:
                 imu_sent = True
         relay.clear()
         if imu_sent and self.lockstep_companion and self.companion_active:
-            self._wait_companion(self.t_ms)
+            if self.companion_pipeline:
+                self._await_ms = self.t_ms  # waited for at the next HIGHRES_IMU tick
+            else:
+                self._wait_companion(self.t_ms)
 
     def rendezvous(self) -> bool:
         """Full lockstep from sim time 0: meet the companion before connecting to the plant.

@@ -146,6 +146,10 @@ class StreamTable:
             self.next_us[msgid] = -(-t_us // interval_us) * interval_us
         self._reorder()
 
+    def is_due(self, msgid: int, t_us: int) -> bool:
+        """Whether ``due(t_us)`` will list msgid (without advancing the schedule)."""
+        return self.interval_us.get(msgid, -1) > 0 and t_us >= self.next_us[msgid]
+
     def due(self, t_us: int) -> list[int]:
         if t_us < self._min_next:
             return []

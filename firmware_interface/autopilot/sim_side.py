@@ -1,7 +1,7 @@
 """The autopilot's end of the PX4 simulator protocol (PROTOCOLS.md section 1).
 
 Connects to the plant's TCP server as PX4 does (retrying until it listens), sends PX4's opening
-HEARTBEAT (type 0, autopilot 12) and SET_MESSAGE_INTERVAL(HIL_STATE_QUATERNION, 5000 us), reads
+HEARTBEAT (type 0, autopilot 12) and SET_MESSAGE_INTERVAL(HIL_STATE_QUATERNION, 20000 us), reads
 frames with ``firmware_interface.px4_sim.FrameParser`` and answers with HIL_ACTUATOR_CONTROLS
 from the ``px4_sim`` packer. A raw socket rather than ``Link``: this is the hottest path of the
 autopilot, and HIL_SENSOR is decoded with one precomputed ``struct`` unpack instead of building
@@ -37,7 +37,9 @@ except ImportError:  # pragma: no cover - fastcrc ships with pymavlink's usual i
 __all__ = ["SimClosedError", "SimConnectError", "SimConnection"]
 
 MSG_HIL_STATE_QUATERNION = 115
-HIL_STATE_INTERVAL_US = 5000
+# Truth is only compared with the estimate at the 50 Hz record rate: asking for more costs the
+# plant a message per tick it packs and the autopilot one it parses.
+HIL_STATE_INTERVAL_US = 20_000
 _MAV_TYPE_GENERIC = 0
 _MAV_AUTOPILOT_PX4 = 12
 _MAV_MODE_FLAG_CUSTOM = 1

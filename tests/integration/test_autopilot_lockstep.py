@@ -313,3 +313,73 @@ def test_bad_input_changes_nothing(run_dir: Path) -> None:
     ]
     # Attitude within 2 deg of the level command during and after the flood (issue 4).
     assert len(errs) > 50 and max(errs) < 2.0, max(errs)
+
+
+class StampingCompanion(Companion):
+    """Encodes each setpoint's HIGHRES_IMU stamp in its thrust and collects ATTITUDE_TARGET, the
+    thrust the autopilot flew each tick: which answer applied at which tick."""
+
+    STEP_U = 1e-4  # thrust units per companion period index (0.01 % of T_max: no flight effect)
+
+    def __init__(self, port: int) -> None:
+        super().__init__(port)
+        self.targets: list[tuple[int, float]] = []
+        self.stamp_thrust = False
+
+    def pump(self, timeout: float = 0.05) -> None:
+        for m in self.link.poll(timeout):
+            t = m.get_type()
+            if t == "ATTITUDE_TARGET":
+                self.targets.append((m.time_boot_ms, m.thrust))
+            elif t == "HIGHRES_IMU" and self.stamp_thrust:
+                k = (m.time_usec // 20_000) % 50
+                self.thrust = HOVER_U + self.STEP_U * k
+            self._handle(m)
+
+    def _handle(self, m: Any) -> None:
+        # Companion.pump's handling of one message (the parent polls the link itself)
+        t = m.get_type()
+        if t == "HIGHRES_IMU":
+            self.t_us = m.time_usec
+            if self.streaming:
+                self.link.send(
+                    mav.MAVLink_set_attitude_target_message(
+                        m.time_usec // 1000, 1, 1, 7, list(self.q), 0.0, 0.0, 0.0, self.thrust
+                    )
+                )
+                self.sent += 1
+                if self.first_sp_us is None:
+                    self.first_sp_us = m.time_usec
+                self.last_sp_us = m.time_usec
+        elif t == "HEARTBEAT":
+            self.hb = m
+        elif t == "COMMAND_ACK":
+            self.acks.append(m)
+        elif t == "SYS_STATUS":
+            self.health = m.onboard_control_sensors_health
+
+
+@pytest.mark.parametrize("pipelined", [True, False])
+def test_which_tick_a_companion_answer_applies_from(run_dir: Path, pipelined: bool) -> None:
+    """Companion lockstep timing (docs/INTERFACES.md): the answer to the HIGHRES_IMU of t_k
+    applies from the next HIGHRES_IMU tick t_k + 20 ms when pipelined, from the tick after
+    t_k (t_k + 4 ms) otherwise; the same at every tick of a run (determinism)."""
+    procs, port = launch(run_dir, "" if pipelined else "companion_pipeline = false\n")
+    comp = StampingCompanion(port)
+    try:
+        comp.take_off(climb_s=1.0)
+        assert comp.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 83, 4000) == 0  # every tick
+        comp.stamp_thrust = True
+        comp.sim_wait(0.2)  # the stamping setpoints reach the controller
+        comp.targets.clear()
+        comp.sim_wait(1.0)
+    finally:
+        comp.close()
+        stop(procs)
+    ticks = [(t_ms, u) for t_ms, u in comp.targets if abs(u - HOVER_U) < 60 * comp.STEP_U]
+    assert len(ticks) >= 200  # one sim second at 250 Hz, less what the last datagrams missed
+    for t_ms, u in ticks:
+        k = round((u - HOVER_U) / comp.STEP_U)  # the period index of the answer flown at t_ms
+        # pipelined: ticks t_k+1 .. t_k+2 - 4 ms fly the answer to t_k; exact: t_k + 4 .. t_k+1
+        want = (t_ms // 20 - 1) % 50 if pipelined else ((t_ms - 4) // 20) % 50
+        assert k == want, (t_ms, k, want)

@@ -347,3 +347,45 @@ def test_paced_run_keeps_sim_time_at_speed_times_wall_time(tmp_path: Path) -> No
     finally:
         px4.close()
         _stop(proc)
+
+
+def test_pipelined_lockstep_keeps_one_sample_in_flight(tmp_path: Path) -> None:
+    """``--pipeline``: the step t_k -> t_k+1 uses the answer to the sample of t_k-1, so after
+    each answer the plant sends the sample two periods on; an answer that arrives early (the
+    one to the newest sample, in the same write) is held for its step, not applied at once."""
+    proc, port = _start(tmp_path, "--lockstep", "--pipeline", "--duration", "30")
+    px4 = FakePx4(port)
+    try:
+        s, _ = px4.next_sensor()
+        t = s.time_usec
+        px4.answer(t)  # entering lockstep on the answer to the newest sample
+        # free-run samples already in flight come first; then the entering answer drives two
+        # steps (it is also the one the second step uses: held one more period)
+        while True:
+            s, _ = px4.next_sensor()
+            if s.time_usec == t + 2 * PERIOD_US:
+                break
+            assert s.time_usec == t + PERIOD_US
+        t1, t2 = t + PERIOD_US, t + 2 * PERIOD_US
+        # now the plant waits for the answer to t1 (not t2): answering t2 alone steps nothing
+        px4.answer(t2)
+        assert px4.messages(timeout=0.5) == []  # (0.5 s is ~1000 ticks at this plant's speed)
+        # the answer to t1 releases the step to t3; the early answer to t2 is then the one for
+        # the step after it, so t4 follows without another answer
+        px4.answer(t1)
+        s3, _ = px4.next_sensor()
+        assert s3.time_usec == t2 + PERIOD_US
+        s4, _ = px4.next_sensor()
+        assert s4.time_usec == t2 + 2 * PERIOD_US
+        assert px4.messages(timeout=0.5) == []  # waiting for the answer to t3
+        # in steady state one answer per sample, each releasing the sample two periods on
+        t = s4.time_usec
+        px4.answer(s3.time_usec)
+        for _ in range(100):
+            s, _ = px4.next_sensor()
+            assert s.time_usec == t + PERIOD_US
+            px4.answer(t)
+            t = s.time_usec
+    finally:
+        px4.close()
+        _stop(proc)
