@@ -66,25 +66,28 @@ class Companion:
 
     def pump(self, timeout: float = 0.05) -> None:
         for m in self.link.poll(timeout):
-            t = m.get_type()
-            if t == "HIGHRES_IMU":
-                self.t_us = m.time_usec
-                if self.streaming:
-                    self.link.send(
-                        mav.MAVLink_set_attitude_target_message(
-                            m.time_usec // 1000, 1, 1, 7, list(self.q), 0.0, 0.0, 0.0, self.thrust
-                        )
+            self.handle(m)
+
+    def handle(self, m: Any) -> None:
+        t = m.get_type()
+        if t == "HIGHRES_IMU":
+            self.t_us = m.time_usec
+            if self.streaming:
+                self.link.send(
+                    mav.MAVLink_set_attitude_target_message(
+                        m.time_usec // 1000, 1, 1, 7, list(self.q), 0.0, 0.0, 0.0, self.thrust
                     )
-                    self.sent += 1
-                    if self.first_sp_us is None:
-                        self.first_sp_us = m.time_usec
-                    self.last_sp_us = m.time_usec
-            elif t == "HEARTBEAT":
-                self.hb = m
-            elif t == "COMMAND_ACK":
-                self.acks.append(m)
-            elif t == "SYS_STATUS":
-                self.health = m.onboard_control_sensors_health
+                )
+                self.sent += 1
+                if self.first_sp_us is None:
+                    self.first_sp_us = m.time_usec
+                self.last_sp_us = m.time_usec
+        elif t == "HEARTBEAT":
+            self.hb = m
+        elif t == "COMMAND_ACK":
+            self.acks.append(m)
+        elif t == "SYS_STATUS":
+            self.health = m.onboard_control_sensors_health
 
     def until(self, cond: Any, what: str, timeout_s: float = WAIT_S) -> None:
         deadline = time.monotonic() + timeout_s
@@ -326,37 +329,14 @@ class StampingCompanion(Companion):
         self.targets: list[tuple[int, float]] = []
         self.stamp_thrust = False
 
-    def pump(self, timeout: float = 0.05) -> None:
-        for m in self.link.poll(timeout):
-            t = m.get_type()
-            if t == "ATTITUDE_TARGET":
-                self.targets.append((m.time_boot_ms, m.thrust))
-            elif t == "HIGHRES_IMU" and self.stamp_thrust:
-                k = (m.time_usec // 20_000) % 50
-                self.thrust = HOVER_U + self.STEP_U * k
-            self._handle(m)
-
-    def _handle(self, m: Any) -> None:
-        # Companion.pump's handling of one message (the parent polls the link itself)
+    def handle(self, m: Any) -> None:
         t = m.get_type()
-        if t == "HIGHRES_IMU":
-            self.t_us = m.time_usec
-            if self.streaming:
-                self.link.send(
-                    mav.MAVLink_set_attitude_target_message(
-                        m.time_usec // 1000, 1, 1, 7, list(self.q), 0.0, 0.0, 0.0, self.thrust
-                    )
-                )
-                self.sent += 1
-                if self.first_sp_us is None:
-                    self.first_sp_us = m.time_usec
-                self.last_sp_us = m.time_usec
-        elif t == "HEARTBEAT":
-            self.hb = m
-        elif t == "COMMAND_ACK":
-            self.acks.append(m)
-        elif t == "SYS_STATUS":
-            self.health = m.onboard_control_sensors_health
+        if t == "ATTITUDE_TARGET":
+            self.targets.append((m.time_boot_ms, m.thrust))
+        elif t == "HIGHRES_IMU" and self.stamp_thrust:
+            k = (m.time_usec // 20_000) % 50
+            self.thrust = HOVER_U + self.STEP_U * k
+        super().handle(m)
 
 
 @pytest.mark.parametrize("pipelined", [True, False])
