@@ -30,6 +30,7 @@ f = f_E^d the thrust is exactly the model's T_sum^d with zero tangential frictio
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,6 +45,8 @@ __all__ = [
     "ForcePidState",
     "ZIntegrator",
     "attitude_setpoint",
+    "attitude_setpoint_floats",
+    "attitude_setpoint_reference",
     "force_pid_step",
     "interaction_switch",
     "joint_and_roll",
@@ -193,9 +196,9 @@ class ZIntegrator:
 
 
 def tilt_from_position(
-    pos_err_w: Vec,
-    vel_err_w: Vec,
-    acc_ff_w: Vec,
+    pos_err_w: Vec | Sequence[float],
+    vel_err_w: Vec | Sequence[float],
+    acc_ff_w: Vec | Sequence[float],
     k_p: float,
     k_d: float,
     g: float,
@@ -220,7 +223,45 @@ def tilt_from_position(
 
 def attitude_setpoint(roll_rad: float, pitch_rad: float, yaw_rad: float = 0.0) -> Vec:
     """q_NED_FRD (w, x, y, z) of the internal attitude R_W_B = R_z(yaw) R_y(pitch) R_x(roll)."""
+    return np.array(attitude_setpoint_floats(roll_rad, pitch_rad, yaw_rad))
+
+
+def attitude_setpoint_reference(roll_rad: float, pitch_rad: float, yaw_rad: float = 0.0) -> Vec:
+    """``attitude_setpoint`` through ``firmware_interface.frames`` (the reference it equals bit
+    for bit, tested)."""
     return quat_w_b_to_ned_frd(rot_to_quat(euler_to_rot(roll_rad, pitch_rad, yaw_rad)))
+
+
+def attitude_setpoint_floats(
+    roll_rad: float, pitch_rad: float, yaw_rad: float = 0.0
+) -> list[float]:
+    """``attitude_setpoint`` in plain floats (once per control step: frames' array forms and
+    numpy's norm of a 4-vector cost ~30 us): ``euler_to_rot``, ``rot_to_quat`` (Shepperd),
+    the norm as the sequential sum numpy's dot makes of 4 elements, and the conjugation
+    (w, x, -y, -z), the same operations in the same order."""
+    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
+    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    m00, m01, m02 = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
+    m10, m11, m12 = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
+    m20, m21, m22 = -sp, cp * sr, cp * cr
+    tr = m00 + m11 + m22
+    if tr > 0.0:
+        s = math.sqrt(tr + 1.0) * 2.0
+        w, x, y, z = 0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s
+    elif m00 > m11 and m00 > m22:
+        s = math.sqrt(1.0 + m00 - m11 - m22) * 2.0
+        w, x, y, z = (m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s
+    elif m11 > m22:
+        s = math.sqrt(1.0 + m11 - m00 - m22) * 2.0
+        w, x, y, z = (m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s
+    else:
+        s = math.sqrt(1.0 + m22 - m00 - m11) * 2.0
+        w, x, y, z = (m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    return [w / n, x / n, -(y / n), -(z / n)]
 
 
 def normalized_thrust(thrust_n: float, thrust_max_n: float, autopilot: str = "px4") -> float:

@@ -50,7 +50,7 @@ from udt_sitl import model
 from udt_sitl.controller import (
     ForcePidState,
     ZIntegrator,
-    attitude_setpoint,
+    attitude_setpoint_floats,
     force_pid_step,
     joint_and_roll,
     normalized_thrust,
@@ -76,6 +76,7 @@ __all__ = [
 ]
 
 E3 = np.array([0.0, 0.0, 1.0])
+_ZERO3 = (0.0, 0.0, 0.0)
 
 #: The approach reference goes this far past the planned contact along n (m). Once the tool
 #: stops on the surface the reference keeps going and the position loop pushes with
@@ -264,11 +265,15 @@ class _Segment:
         self.length = float(np.linalg.norm(d))
         self.direction = d / self.length if self.length > 1e-9 else np.zeros(3)
 
-    def at(self, t_us: int) -> tuple[Vec, Vec, bool]:
+    def at(self, t_us: int) -> tuple[list[float], list[float], bool]:
+        """(reference position, velocity, arrived) as floats (the element-wise array steps)."""
         s = self.speed * max(0, t_us - self.t0_us) * 1e-6
         if s >= self.length:
-            return self.p1, np.zeros(3), True
-        return self.p0 + s * self.direction, self.speed * self.direction, False
+            return self.p1.tolist(), [0.0, 0.0, 0.0], True
+        p0, p1, p2 = self.p0.tolist()
+        d0, d1, d2 = self.direction.tolist()
+        v = self.speed
+        return [p0 + s * d0, p1 + s * d1, p2 + s * d2], [v * d0, v * d1, v * d2], False
 
 
 TransitionHook = Callable[[int, Phase, str], None]
@@ -368,19 +373,32 @@ class Mission:
     # -- control laws --------------------------------------------------------------------------
 
     def _free_flight(
-        self, tel: Telemetry, ref: Vec, vref: Vec, dt: float
+        self,
+        tel: Telemetry,
+        ref: list[float],
+        vref: list[float],
+        dt: float,
+        pos: list[float],
+        vel: list[float],
     ) -> tuple[float, float, float]:
+        """``pos``, ``vel``: tel.pos_w, tel.vel_w as floats (the control laws on floats)."""
         c = self.c
         roll, pitch = tilt_from_position(
-            ref - tel.pos_w, vref - tel.vel_w, np.zeros(3), c.xy_kp, c.xy_kd, self.g, self.tilt_max
+            [ref[0] - pos[0], ref[1] - pos[1], ref[2] - pos[2]],
+            [vref[0] - vel[0], vref[1] - vel[1], vref[2] - vel[2]],
+            _ZERO3,
+            c.xy_kp,
+            c.xy_kd,
+            self.g,
+            self.tilt_max,
         )
-        z_err = float(ref[2] - tel.pos_w[2])
+        z_err = ref[2] - pos[2]
         integ = self._zint.step(z_err, dt) if tel.armed else self._zint.value_n
         T = thrust_baseline(
-            float(tel.pos_w[2]),
-            float(tel.vel_w[2]),
-            float(ref[2]),
-            float(vref[2]),
+            pos[2],
+            vel[2],
+            ref[2],
+            vref[2],
             0.0,
             tilt_factor(tel.R_W_B),
             self.m_b,
@@ -507,9 +525,10 @@ class Mission:
         ):
             assert self._seg is not None
             ref, vref, arrived = self._seg.at(t)
-            T, roll, pitch = self._free_flight(tel, ref, vref, dt)
+            pos, vel = tel.pos_w.tolist(), tel.vel_w.tolist()
+            T, roll, pitch = self._free_flight(tel, ref, vref, dt, pos, vel)
             self._last_roll = roll
-            self._free_flight_transitions(tel, ref, arrived, req)
+            self._free_flight_transitions(tel, ref, arrived, req, pos, vel)
         elif ph in IN_CONTACT:
             T, roll, pitch, yaw, force_des = self._contact_step(tel, dt)
         ph = self.phase
@@ -527,7 +546,7 @@ class Mission:
 
         T = min(self.t_max, max(0.0, T))
         sp = Setpoint(
-            attitude_setpoint(roll, pitch, yaw),
+            np.array(attitude_setpoint_floats(roll, pitch, yaw)),
             T,
             normalized_thrust(T, self.t_max, self.autopilot),
             roll,
@@ -562,14 +581,21 @@ class Mission:
             )
 
     def _free_flight_transitions(
-        self, tel: Telemetry, ref: Vec, arrived: bool, req: list[tuple[Request, float]]
+        self,
+        tel: Telemetry,
+        ref: list[float],
+        arrived: bool,
+        req: list[tuple[Request, float]],
+        pos: list[float],
+        vel: list[float],
     ) -> None:
         t = tel.t_us
         ph = self.phase
-        e = ref - tel.pos_w
-        v = tel.vel_w
-        err = math.sqrt(float(e @ e))
-        still = math.sqrt(float(v @ v)) < VEL_TOL_M_S
+        e0, e1, e2 = ref[0] - pos[0], ref[1] - pos[1], ref[2] - pos[2]
+        v0, v1, v2 = vel
+        # |e|, |v| as numpy's dot of 3 elements sums them (in order)
+        err = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        still = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2) < VEL_TOL_M_S
         settled = arrived and err < POS_TOL_M and still
         if ph is Phase.TAKEOFF:
             if settled:

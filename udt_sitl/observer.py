@@ -40,6 +40,7 @@ the BODY frame, where an accelerometer bias lives.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,6 +58,7 @@ __all__ = [
     "HybridWrenchObserver",
     "KalmanWrenchObserver",
     "ObserverDivergedError",
+    "Sample",
     "WrenchEstimate",
     "arm_gravity_wrench",
     "body_inputs_from_wire",
@@ -67,6 +69,7 @@ __all__ = [
     "kalman_update",
     "rot_x",
     "rotational_model",
+    "sample_from_wire",
     "translational_model",
 ]
 
@@ -269,28 +272,148 @@ def hybrid_step(
 # Stateful classes
 
 
-@dataclass(frozen=True)
 class WrenchEstimate:
-    """One observer output. Frames: W = NWU, B = FLU, E = end effector."""
+    """One observer output. Frames: W = NWU, B = FLU, E = end effector.
 
-    t_us: int
-    force_w: Vec  # contact force on the vehicle, D and bias removed (W)
-    torque_b: Vec  # contact torque on the vehicle, D and bias removed (B)
-    force_e: Vec  # the force the tool exerts on the surface (E)
-    raw_force_w: Vec  # the observer's own estimate (contains D and the bias)
+    ``force_w``: contact force on the vehicle, D and bias removed (W); ``torque_b``: contact
+    torque on the vehicle, D and bias removed (B); ``force_e``: the force the tool exerts on
+    the surface (E); ``raw_force_w``: the observer's own estimate (contains D and the bias).
+    Stored as given (the observers give float tuples, ``*_floats``); the array attributes are
+    made on first access (the node reads floats: four arrays per estimate cost ~5 us a step).
+    """
+
+    __slots__ = ("_a", "force_e_floats", "force_w_floats", "raw_floats", "t_us", "torque_floats")
+
+    def __init__(
+        self,
+        t_us: int,
+        force_w: Vec | Sequence[float],
+        torque_b: Vec | Sequence[float],
+        force_e: Vec | Sequence[float],
+        raw_force_w: Vec | Sequence[float],
+    ) -> None:
+        self.t_us = t_us
+        self.force_w_floats = force_w
+        self.torque_floats = torque_b
+        self.force_e_floats = force_e
+        self.raw_floats = raw_force_w
+        self._a: dict[str, Vec] = {}
+
+    def _array(self, name: str, v: Vec | Sequence[float]) -> Vec:
+        a = self._a.get(name)
+        if a is None:
+            a = self._a[name] = np.array(v, dtype=float)
+        return a
+
+    @property
+    def force_w(self) -> Vec:
+        return self._array("f", self.force_w_floats)
+
+    @property
+    def torque_b(self) -> Vec:
+        return self._array("t", self.torque_floats)
+
+    @property
+    def force_e(self) -> Vec:
+        return self._array("e", self.force_e_floats)
+
+    @property
+    def raw_force_w(self) -> Vec:
+        return self._array("r", self.raw_floats)
 
     @property
     def f_e_n(self) -> float:
         """Pushing force f_E along Z_E (N), >= 0 in contact."""
-        return float(self.force_e[2])
+        return float(self.force_e_floats[2])
 
     def torque_w(self, R_W_B: Mat) -> Vec:
         """The contact torque in W (needs the attitude the estimate was made with)."""
         return R_W_B @ self.torque_b
 
+    def __repr__(self) -> str:
+        return (
+            f"WrenchEstimate(t_us={self.t_us}, force_w={list(self.force_w_floats)}, "
+            f"torque_b={list(self.torque_floats)}, force_e={list(self.force_e_floats)}, "
+            f"raw_force_w={list(self.raw_floats)})"
+        )
+
 
 #: (accel_b, omega_b, vel_w, R_W_B): the wire telemetry in the internal frames.
 BodyInputs = tuple[Vec, Vec, Vec, Mat]
+
+F3 = tuple[float, float, float]
+
+
+def _rows_ned_frd_to_R_W_B(q: Sequence[float]) -> list[list[float]]:
+    """The rows of ``quat_ned_frd_to_R_W_B`` as floats (the same operations)."""
+    w, x, y, z = float(q[0]), float(q[1]), -float(q[2]), -float(q[3])
+    n = w * w + x * x + y * y + z * z
+    s = 2.0 / n if n > 0.0 else 0.0
+    return [
+        [1.0 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)],
+        [s * (x * y + w * z), 1.0 - s * (x * x + z * z), s * (y * z - w * x)],
+        [s * (x * z - w * y), s * (y * z + w * x), 1.0 - s * (x * x + y * y)],
+    ]
+
+
+class Sample:
+    """One sample in the internal frames as plain floats, shared by both observers (speed,
+    issue 6: the node converts the wire telemetry once per control step).
+
+    ``a``, ``w``, ``v``: accel_b, omega_b, vel_w; ``R``: R_W_B (a C-ordered array, kept for
+    the two products that stay numpy's: its matmul sums in another order than a written-out
+    dot product) and ``r``, its rows as floats; ``T``, ``tau``: the known rotor wrench;
+    ``f_raw``: ``accel_force_w`` for the mass ``m``."""
+
+    __slots__ = ("R", "T", "a", "f_raw", "m", "r", "tau", "v", "w")
+
+    def __init__(
+        self,
+        a: F3,
+        w: F3,
+        v: F3,
+        R: Mat,
+        T: float,
+        tau: F3,
+        m_kg: float,
+        r: list[list[float]] | None = None,
+    ) -> None:
+        self.a, self.w, self.v, self.R, self.T, self.tau = a, w, v, R, T, tau
+        self.r = R.tolist() if r is None else r
+        self.m = m_kg
+        self.f_raw = self.force_for(m_kg)
+
+    def force_for(self, m_kg: float) -> list[float]:
+        """``accel_force_w``: R (m a - T e3), element-wise in floats, the product numpy's."""
+        a0, a1, a2 = self.a
+        T = self.T
+        v = np.array([m_kg * a0 - T * 0.0, m_kg * a1 - T * 0.0, m_kg * a2 - T * 1.0])
+        f: list[float] = (self.R @ v).tolist()
+        return f
+
+
+def sample_from_wire(
+    accel_frd: Sequence[float],
+    gyro_frd: Sequence[float],
+    vel_ned: Sequence[float],
+    q_ned_frd: Sequence[float],
+    thrust_n: float,
+    tau_b: Sequence[float],
+    m_kg: float,
+) -> Sample:
+    """``body_inputs_from_wire`` and the rotor wrench as a ``Sample`` (the same bits)."""
+    a, g, v = accel_frd, gyro_frd, vel_ned
+    r = _rows_ned_frd_to_R_W_B(q_ned_frd)
+    return Sample(
+        (float(a[0]), -float(a[1]), -float(a[2])),
+        (float(g[0]), -float(g[1]), -float(g[2])),
+        (float(v[0]), -float(v[1]), -float(v[2])),
+        np.array(r),
+        float(thrust_n),
+        (float(tau_b[0]), float(tau_b[1]), float(tau_b[2])),
+        m_kg,
+        r,
+    )
 
 
 def body_inputs_from_wire(
@@ -318,6 +441,8 @@ class _Inputs:
         self.J_floats = (float(j0), float(j1), float(j2))
         self.g = scenario.world.gravity_m_s2
         self.arm = scenario.arm
+        self._w_arm = self.arm.mass_kg * self.g  # m_E g
+        self._alpha: tuple[float, float, float, float, float] | None = None
         self.rotors = RotorModel(scenario.vehicle)
         self.thrust_max = scenario.vehicle.thrust_max_n
         ob = scenario.companion.observer
@@ -359,6 +484,44 @@ class _Inputs:
             raise ValueError("observer update needs motor_cmds or thrust_n")
         return accel_b, omega_b, vel_w, R, T, tau
 
+    def sample(
+        self,
+        accel_frd: Vec,
+        gyro_frd: Vec,
+        vel_ned: Vec,
+        q_ned_frd: Vec,
+        motor_cmds: Vec | None,
+        thrust_n: float | None,
+        dt_s: float,
+        rotor_wrench: tuple[float, Vec] | None,
+        body_inputs: BodyInputs | None,
+    ) -> Sample:
+        """``convert`` as a ``Sample``."""
+        a_b, w_b, v_w, R, T, tau = self.convert(
+            accel_frd,
+            gyro_frd,
+            vel_ned,
+            q_ned_frd,
+            motor_cmds,
+            thrust_n,
+            dt_s,
+            rotor_wrench,
+            body_inputs,
+        )
+        a0, a1, a2 = np.asarray(a_b, dtype=float).tolist()
+        w0, w1, w2 = np.asarray(w_b, dtype=float).tolist()
+        v0, v1, v2 = np.asarray(v_w, dtype=float).tolist()
+        u0, u1, u2 = np.asarray(tau, dtype=float).tolist()
+        return Sample(
+            (a0, a1, a2),
+            (w0, w1, w2),
+            (v0, v1, v2),
+            np.ascontiguousarray(R, dtype=float),
+            float(T),
+            (u0, u1, u2),
+            self.m,
+        )
+
     def dt(self, t_us: int) -> float:
         dt = 0.0 if self.last_t_us is None else (t_us - self.last_t_us) * 1e-6
         self.last_t_us = t_us
@@ -379,23 +542,52 @@ class _Inputs:
     def finish(
         self, t_us: int, force_w: Vec, torque_b: Vec, R: Mat, alpha: float
     ) -> WrenchEstimate:
+        """D, the calibration and the E frame (``finish_floats`` on arrays)."""
+        f0, f1, f2 = np.asarray(force_w, dtype=float).tolist()
+        t0, t1, t2 = np.asarray(torque_b, dtype=float).tolist()
+        R = np.ascontiguousarray(R, dtype=float)
+        return self.finish_floats(t_us, f0, f1, f2, t0, t1, t2, R, R.tolist(), alpha)
+
+    def finish_floats(
+        self,
+        t_us: int,
+        rf0: float,
+        rf1: float,
+        rf2: float,
+        tb0: float,
+        tb1: float,
+        tb2: float,
+        R: Mat,
+        r: list[list[float]],
+        alpha: float,
+    ) -> WrenchEstimate:
         """D, the calibration and the E frame: ``arm_gravity_wrench``, ``contact_wrench`` and
         ``force_in_e`` written out in floats (this runs twice per control step). Element-wise
-        steps are plain floats (the same IEEE operations as numpy's); the matrix products stay
-        numpy's (its matmul sums in another order than a written-out dot product)."""
-        a = self.arm
-        w = a.mass_kg * self.g
-        ca, sa = math.cos(alpha), math.sin(alpha)
+        steps and R^T f are plain floats (the same IEEE operations in the same order as
+        numpy's); R @ bias stays numpy's (its matmul of a C-ordered matrix sums in another
+        order than a written-out dot product). ``r``: the rows of R as floats."""
+        w = self._w_arm
+        al = self._alpha
+        if al is None or al[0] != alpha:
+            a = self.arm
+            ca, sa = math.cos(alpha), math.sin(alpha)
+            al = self._alpha = (alpha, ca, sa, -sa * a.cog_m, a.joint_offset_m + ca * a.cog_m)
+        _, ca, sa, ry, rz = al
         # D force -m_E g e3 (W); in B it is -m_E g R^T e3 = -m_E g (R[2, 0], R[2, 1], R[2, 2]).
-        r2 = R[2]
-        gx, gy, gz = -w * float(r2[0]), -w * float(r2[1]), -w * float(r2[2])
-        ry, rz = -sa * a.cog_m, a.joint_offset_m + ca * a.cog_m
+        r0, r1, r2 = r
+        gx, gy, gz = -w * r2[0], -w * r2[1], -w * r2[2]
         # r_B x f_B with r_B = (0, ry, rz), subtracted from the torque estimate
-        tb0, tb1, tb2 = float(torque_b[0]), float(torque_b[1]), float(torque_b[2])
         t0, t1, t2 = tb0 - (ry * gz - rz * gy), tb1 - rz * gx, tb2 - -ry * gx
-        f = np.array([float(force_w[0]), float(force_w[1]), float(force_w[2]) + w])
+        f0, f1, f2 = rf0, rf1, rf2 + w
         if self._cal_end_us is not None:
-            self._cal_f += R.T @ f
+            # R^T f (a transposed view: numpy sums it in this order)
+            self._cal_f += np.array(
+                [
+                    r0[0] * f0 + r1[0] * f1 + r2[0] * f2,
+                    r0[1] * f0 + r1[1] * f1 + r2[1] * f2,
+                    r0[2] * f0 + r1[2] * f1 + r2[2] * f2,
+                ]
+            )
             self._cal_t += np.array([t0, t1, t2])
             self._cal_n += 1
             if t_us >= self._cal_end_us:
@@ -404,13 +596,14 @@ class _Inputs:
                 self._cal_end_us = None
                 self.calibrated = True
         if self.calibrated:
-            f -= R @ self.bias_f_b
+            b0, b1, b2 = (R @ self.bias_f_b).tolist()
+            f0, f1, f2 = f0 - b0, f1 - b1, f2 - b2
             bt = self.bias_t_b
             t0, t1, t2 = t0 - float(bt[0]), t1 - float(bt[1]), t2 - float(bt[2])
-        ff = float(f @ f)
+        ff = f0 * f0 + f1 * f1 + f2 * f2
         if not math.isfinite(ff):
             raise ObserverDivergedError(
-                f"wrench estimate not finite at t = {t_us} us: force_w = {f}"
+                f"wrench estimate not finite at t = {t_us} us: force_w = {[f0, f1, f2]}"
             )
         # Beyond any physical value for several samples in a row (a collision of the airframe
         # itself resolves within one plant tick and shows as a single huge sample).
@@ -418,12 +611,19 @@ class _Inputs:
         if self._over >= DIVERGED_SAMPLES:
             raise ObserverDivergedError(
                 f"wrench estimate beyond {DIVERGED_FORCE_N:g} N for {DIVERGED_SAMPLES} samples "
-                f"at t = {t_us} us: force_w = {f}"
+                f"at t = {t_us} us: force_w = {[f0, f1, f2]}"
             )
-        fb0, fb1, fb2 = (R.T @ f).tolist()
+        fb0 = r0[0] * f0 + r1[0] * f1 + r2[0] * f2
+        fb1 = r0[1] * f0 + r1[1] * f1 + r2[1] * f2
+        fb2 = r0[2] * f0 + r1[2] * f1 + r2[2] * f2
         # -(R_x(alpha)^T f_B): the force the tool exerts, in E.
-        fe = np.array([-fb0, -(ca * fb1 + sa * fb2), -(-sa * fb1 + ca * fb2)])
-        return WrenchEstimate(t_us, f, np.array([t0, t1, t2]), fe, force_w)
+        return WrenchEstimate(
+            t_us,
+            (f0, f1, f2),
+            (t0, t1, t2),
+            (-fb0, -(ca * fb1 + sa * fb2), -(-sa * fb1 + ca * fb2)),
+            (rf0, rf1, rf2),
+        )
 
 
 class _SteadyGain:
@@ -434,9 +634,30 @@ class _SteadyGain:
     the same P and K. Once P has stopped changing (relative change below ``rtol`` for ``n``
     consecutive samples) the observer uses the converged K; any change of the sample period
     returns to the full filterpy update. The two agree to round-off (tested).
+
+    ``step_floats`` is ``step`` written out for this module's models (F = I plus a diagonal
+    upper-right block, B a diagonal upper block, H picking states): every product with an
+    exact 0 or 1 is the same in any order, so only K (z - H x) stays numpy's product (the
+    same bits as ``step``, tested). ``fast`` says the models have that form.
     """
 
-    __slots__ = ("B", "F", "H", "K", "P_prev", "active", "count", "n", "rtol")
+    __slots__ = (
+        "B",
+        "F",
+        "H",
+        "K",
+        "P_prev",
+        "_x_floats",
+        "_x_obj",
+        "active",
+        "bo",
+        "count",
+        "fast",
+        "fo",
+        "n",
+        "rtol",
+        "sel",
+    )
 
     def __init__(self, n: int = 25, rtol: float = 1e-10) -> None:
         self.n = n
@@ -444,6 +665,12 @@ class _SteadyGain:
         self.count = 0
         self.P_prev: Mat | None = None
         self.active = False
+        self.fast = False
+        self.fo: list[float] = []
+        self.bo: list[float] = []
+        self.sel: list[int] = []
+        self._x_obj: Mat | None = None
+        self._x_floats: list[float] = []
         self.F = self.B = self.H = self.K = np.zeros((0, 0))
 
     def watch(self, kf: KalmanFilter) -> None:
@@ -458,15 +685,65 @@ class _SteadyGain:
         if self.count >= self.n:
             self.F, self.B, self.H, self.K = kf.F, kf.B, kf.H, kf.K.copy()
             self.active = True
+            self._structure()
+
+    def _structure(self) -> None:
+        F, B, H = self.F, self.B, self.H
+        nx = F.shape[0]
+        half = nx // 2
+        self.fast = False
+        if nx != 2 * half or B.shape != (nx, half) or H.shape[1] != nx:
+            return
+        self.fo = [float(F[i, half + i]) for i in range(half)]
+        self.bo = [float(B[i, i]) for i in range(half)]
+        self.sel = [int(np.argmax(H[i])) for i in range(H.shape[0])]
+        F_exp = np.eye(nx)
+        F_exp[:half, half:] = np.diag(self.fo)
+        B_exp = np.zeros((nx, half))
+        B_exp[:half, :] = np.diag(self.bo)
+        H_exp = np.zeros(H.shape)
+        H_exp[np.arange(H.shape[0]), self.sel] = 1.0
+        self.fast = bool(
+            half == 3
+            and np.array_equal(F, F_exp)
+            and np.array_equal(B, B_exp)
+            and np.array_equal(H, H_exp)
+        )
 
     def reset(self) -> None:
         self.active = False
+        self.fast = False
         self.count = 0
         self.P_prev = None
 
     def step(self, kf: KalmanFilter, u: Mat, z: Mat) -> None:
         x = self.F @ kf.x + self.B @ u
         kf.x = x + self.K @ (z - self.H @ x)
+
+    def step_floats(self, kf: KalmanFilter, u: Sequence[float], z: Sequence[float]) -> list[float]:
+        """``step`` with u, z as floats; sets kf.x and returns it as floats."""
+        x = kf.x
+        if x is self._x_obj:
+            x0, x1, x2, x3, x4, x5 = self._x_floats
+        else:
+            x0, x1, x2, x3, x4, x5 = x.ravel().tolist()
+        f0, f1, f2 = self.fo
+        b0, b1, b2 = self.bo
+        # F x + B u (the lower rows of B u are exact zeros)
+        p = [
+            (x0 + f0 * x3) + b0 * u[0],
+            (x1 + f1 * x4) + b1 * u[1],
+            (x2 + f2 * x5) + b2 * u[2],
+            x3 + 0.0,
+            x4 + 0.0,
+            x5 + 0.0,
+        ]
+        y = np.array([[z[i] - p[j]] for i, j in enumerate(self.sel)])
+        (k0,), (k1,), (k2,), (k3,), (k4,), (k5,) = (self.K @ y).tolist()
+        xn = [p[0] + k0, p[1] + k1, p[2] + k2, p[3] + k3, p[4] + k4, p[5] + k5]
+        self._x_obj = kf.x = np.array([[xn[0]], [xn[1]], [xn[2]], [xn[3]], [xn[4]], [xn[5]]])
+        self._x_floats = xn
+        return xn
 
 
 class _Observer:
@@ -485,22 +762,25 @@ class _Observer:
     def calibrated(self) -> bool:
         return self.io.calibrated
 
-    def _inputs(
+    def update(
         self,
         t_us: int,
         accel_frd: Vec,
         gyro_frd: Vec,
         vel_ned: Vec,
         q_ned_frd: Vec,
-        motor_cmds: Vec | None,
-        thrust_n: float | None,
-        rotor_wrench: tuple[float, Vec] | None,
-        body_inputs: BodyInputs | None,
-    ) -> tuple[float, tuple[Vec, Vec, Vec, Mat, float, Vec]]:
-        """The sample's time step and its inputs in the internal frames (``_Inputs.convert``)."""
+        motor_cmds: Vec | None = None,
+        thrust_n: float | None = None,
+        joint_rad: float = 0.0,
+        rotor_wrench: tuple[float, Vec] | None = None,
+        body_inputs: BodyInputs | None = None,
+    ) -> WrenchEstimate:
+        """One sample. Known input: ``rotor_wrench`` (T N, tau_B N m) when given, else the
+        motor commands through the rotor model, else the commanded collective thrust.
+        ``body_inputs``: ``body_inputs_from_wire`` of the same telemetry, if the caller has it."""
         io = self.io
         dt = io.dt(t_us)
-        return dt, io.convert(
+        smp = io.sample(
             accel_frd,
             gyro_frd,
             vel_ned,
@@ -511,6 +791,14 @@ class _Observer:
             rotor_wrench,
             body_inputs,
         )
+        return self._update(t_us, dt, smp, joint_rad)
+
+    def update_sample(self, t_us: int, smp: Sample, joint_rad: float = 0.0) -> WrenchEstimate:
+        """``update`` on a ``Sample`` (the node's hot path: one conversion for both)."""
+        return self._update(t_us, self.io.dt(t_us), smp, joint_rad)
+
+    def _update(self, t_us: int, dt: float, smp: Sample, joint_rad: float) -> WrenchEstimate:
+        raise NotImplementedError
 
 
 class KalmanWrenchObserver(_Observer):
@@ -533,9 +821,19 @@ class KalmanWrenchObserver(_Observer):
         self.kf_t.H, self.kf_t.R = translational_measurement(self.io.m, ob.r_accel, ob.r_velocity)
         self.kf_r.H, self.kf_r.R = rotational_measurement(ob.r_gyro)
         self._dt_cached: float | None = None
-        self._u_t = np.zeros((3, 1))
-        self._u_r = np.zeros((3, 1))
+        # The known inputs of the next prediction (ZOH), as floats.
+        self._ut: list[float] = [0.0, 0.0, 0.0]
+        self._ur: list[float] = [0.0, 0.0, 0.0]
         self.started = False
+
+    @property
+    def _u_t(self) -> Mat:
+        """u of the translational filter as filterpy takes it, a (3, 1) column."""
+        return np.array(self._ut).reshape(3, 1)
+
+    @property
+    def _u_r(self) -> Mat:
+        return np.array(self._ur).reshape(3, 1)
 
     def _set_dt(self, dt: float) -> None:
         if dt == self._dt_cached:
@@ -551,154 +849,127 @@ class KalmanWrenchObserver(_Observer):
         )
         self._dt_cached = dt
 
-    def update(
-        self,
-        t_us: int,
-        accel_frd: Vec,
-        gyro_frd: Vec,
-        vel_ned: Vec,
-        q_ned_frd: Vec,
-        motor_cmds: Vec | None = None,
-        thrust_n: float | None = None,
-        joint_rad: float = 0.0,
-        rotor_wrench: tuple[float, Vec] | None = None,
-        body_inputs: BodyInputs | None = None,
-    ) -> WrenchEstimate:
-        """One sample. Known input: ``rotor_wrench`` (T N, tau_B N m) when given, else the
-        motor commands through the rotor model, else the commanded collective thrust.
-        ``body_inputs``: ``body_inputs_from_wire`` of the same telemetry, if the caller has it."""
+    def _filter(
+        self, kf: KalmanFilter, ss: _SteadyGain, u: list[float], z: Sequence[float]
+    ) -> list[float]:
+        """One predict / update of one filter; returns x as floats."""
+        if ss.active:
+            if ss.fast:
+                return ss.step_floats(kf, u, z)
+            ss.step(kf, np.array(u).reshape(3, 1), np.array(z).reshape(-1, 1))
+        else:
+            kf.predict(u=np.array(u).reshape(3, 1))
+            kf.update(np.array(z).reshape(-1, 1))
+            if self.steady_state_gain:
+                ss.watch(kf)
+        x: list[float] = kf.x.ravel().tolist()
+        return x
+
+    def _update(self, t_us: int, dt: float, smp: Sample, joint_rad: float) -> WrenchEstimate:
         io = self.io
-        dt, (a_b, w_b, v_w, R, T, tau) = self._inputs(
-            t_us,
-            accel_frd,
-            gyro_frd,
-            vel_ned,
-            q_ned_frd,
-            motor_cmds,
-            thrust_n,
-            rotor_wrench,
-            body_inputs,
-        )
-        f_raw = accel_force_w(a_b, T, R, io.m)
+        f_raw = smp.f_raw if smp.m == io.m else smp.force_for(io.m)
+        v0, v1, v2 = smp.v
+        w0, w1, w2 = smp.w
         if not self.started:
             # Start on the first sample: velocity and force as measured, wide force covariance.
-            self.kf_t.x = np.concatenate([v_w, f_raw]).reshape(6, 1)
+            self.kf_t.x = np.array([v0, v1, v2, *f_raw]).reshape(6, 1)
             self.kf_t.P = np.diag([self.cfg.r_velocity] * 3 + [io.m**2 * self.cfg.r_accel] * 3)
-            self.kf_r.x = np.concatenate([w_b, np.zeros(3)]).reshape(6, 1)
+            self.kf_r.x = np.array([w0, w1, w2, 0.0, 0.0, 0.0]).reshape(6, 1)
             self.kf_r.P = np.diag([self.cfg.r_gyro] * 3 + [1.0] * 3)
             self.started = True
+            xt = self.kf_t.x.ravel().tolist()
+            xr = self.kf_r.x.ravel().tolist()
         elif dt > 0.0:
             self._set_dt(dt)
             # Zero-order hold: the inputs of the previous sample drive the prediction.
-            z_t = np.concatenate([f_raw, v_w]).reshape(6, 1)
-            z_r = w_b.reshape(3, 1)
-            for kf, ss, u, z in (
-                (self.kf_t, self._ss_t, self._u_t, z_t),
-                (self.kf_r, self._ss_r, self._u_r, z_r),
-            ):
-                if ss.active:
-                    ss.step(kf, u, z)
-                else:
-                    kf.predict(u=u)
-                    kf.update(z)
-                    if self.steady_state_gain:
-                        ss.watch(kf)
+            xt = self._filter(self.kf_t, self._ss_t, self._ut, [*f_raw, v0, v1, v2])
+            xr = self._filter(self.kf_r, self._ss_r, self._ur, smp.w)
+        else:
+            xt = self.kf_t.x.ravel().tolist()
+            xr = self.kf_r.x.ravel().tolist()
         # translational_input and rotational_input written out in floats (element-wise only:
-        # the same operations, so the same bits), as (3, 1) columns for the filters.
-        c = T / io.m
-        r = R.tolist()
-        self._u_t = np.array([[r[0][2] * c], [r[1][2] * c], [r[2][2] * c - io.g]])
+        # the same operations, so the same bits).
+        c = smp.T / io.m
+        r = smp.r
+        self._ut = [r[0][2] * c, r[1][2] * c, r[2][2] * c - io.g]
         J0, J1, J2 = io.J_floats
-        w0, w1, w2 = w_b.tolist()
         l0, l1, l2 = J0 * w0, J1 * w1, J2 * w2
-        ta0, ta1, ta2 = float(tau[0]), float(tau[1]), float(tau[2])
-        self._u_r = np.array(
-            [[ta0 - (w1 * l2 - w2 * l1)], [ta1 - (w2 * l0 - w0 * l2)], [ta2 - (w0 * l1 - w1 * l0)]]
-        )
-        xt = self.kf_t.x
-        xr = self.kf_r.x
-        return io.finish(t_us, xt[3:6, 0].copy(), xr[3:6, 0].copy(), R, joint_rad)
+        ta0, ta1, ta2 = smp.tau
+        self._ur = [ta0 - (w1 * l2 - w2 * l1), ta1 - (w2 * l0 - w0 * l2), ta2 - (w0 * l1 - w1 * l0)]
+        return io.finish_floats(t_us, xt[3], xt[4], xt[5], xr[3], xr[4], xr[5], smp.R, r, joint_rad)
 
 
 class HybridWrenchObserver(_Observer):
-    """Tomic's hybrid observer (force from acceleration, torque from momentum)."""
+    """Tomic's hybrid observer (force from acceleration, torque from momentum).
+
+    The state is kept as floats (``state`` builds the ``HybridState`` of arrays on demand)."""
 
     def __init__(self, scenario: Scenario) -> None:
         self.io = _Inputs(scenario)
         ob = scenario.companion.observer
         self.k_force = ob.force_gain
         self.k_torque = ob.torque_gain
-        self.state: HybridState | None = None
-        self._tau_prev = np.zeros(3)
+        self._s: tuple[list[float], list[float], list[float]] | None = None
+        self._tau_prev: F3 = (0.0, 0.0, 0.0)
         self._T_prev = 0.0
         self._gain_dt: float | None = None
         self._gain = 0.0
 
-    def _step(self, a_b: Vec, w_b: Vec, R: Mat, T: float, dt: float) -> HybridState:
+    @property
+    def state(self) -> HybridState | None:
+        if self._s is None:
+            return None
+        f, e, t = self._s
+        return HybridState(np.array(f), np.array(e), np.array(t))
+
+    @state.setter
+    def state(self, s: HybridState | None) -> None:
+        if s is None:
+            self._s = None
+            return
+        self._s = (
+            np.asarray(s.force_w, dtype=float).tolist(),
+            np.asarray(s.e_l_b, dtype=float).tolist(),
+            np.asarray(s.torque_b, dtype=float).tolist(),
+        )
+
+    def _step(self, smp: Sample, f_raw: list[float], dt: float) -> None:
         """``hybrid_step`` with the previous rotor torque: the same operations in the same
-        order (tested bit for bit), element-wise parts in floats, R @ v by numpy, and the
-        force gain 1 - exp(-K_F dt) cached for the (constant) control period."""
-        s = self.state
-        assert s is not None
-        io = self.io
+        order (tested bit for bit), in floats, and the force gain 1 - exp(-K_F dt) cached for
+        the (constant) control period."""
+        assert self._s is not None
+        fp, ep, tp_hat = self._s
         if dt != self._gain_dt:
             self._gain_dt = dt
             self._gain = 1.0 - math.exp(-self.k_force * dt)
         a = self._gain
-        f0, f1, f2 = accel_force_w(a_b, T, R, io.m).tolist()
-        p0, p1, p2 = s.force_w.tolist()
-        force_w = np.array([p0 + a * (f0 - p0), p1 + a * (f1 - p1), p2 + a * (f2 - p2)])
-        J0, J1, J2 = io.J_floats
-        w0, w1, w2 = w_b.tolist()
+        f0, f1, f2 = f_raw
+        p0, p1, p2 = fp
+        force_w = [p0 + a * (f0 - p0), p1 + a * (f1 - p1), p2 + a * (f2 - p2)]
+        J0, J1, J2 = self.io.J_floats
+        w0, w1, w2 = smp.w
         l0, l1, l2 = J0 * w0, J1 * w1, J2 * w2
-        tp = self._tau_prev
-        u0, u1, u2 = float(tp[0]), float(tp[1]), float(tp[2])
-        t0, t1, t2 = s.torque_b.tolist()
-        e0, e1, e2 = s.e_l_b.tolist()
+        u0, u1, u2 = self._tau_prev
+        t0, t1, t2 = tp_hat
+        e0, e1, e2 = ep
         # e_L += dt (L x omega + tau_rotors + tau_hat); tau_hat = K_T (L - e_L)
         e0 = e0 + dt * (((l1 * w2 - l2 * w1) + u0) + t0)
         e1 = e1 + dt * (((l2 * w0 - l0 * w2) + u1) + t1)
         e2 = e2 + dt * (((l0 * w1 - l1 * w0) + u2) + t2)
         k = self.k_torque
-        return HybridState(
-            force_w,
-            np.array([e0, e1, e2]),
-            np.array([k * (l0 - e0), k * (l1 - e1), k * (l2 - e2)]),
-        )
+        self._s = (force_w, [e0, e1, e2], [k * (l0 - e0), k * (l1 - e1), k * (l2 - e2)])
 
-    def update(
-        self,
-        t_us: int,
-        accel_frd: Vec,
-        gyro_frd: Vec,
-        vel_ned: Vec,
-        q_ned_frd: Vec,
-        motor_cmds: Vec | None = None,
-        thrust_n: float | None = None,
-        joint_rad: float = 0.0,
-        rotor_wrench: tuple[float, Vec] | None = None,
-        body_inputs: BodyInputs | None = None,
-    ) -> WrenchEstimate:
-        """One sample. Known input: ``rotor_wrench`` (T N, tau_B N m) when given, else the
-        motor commands through the rotor model, else the commanded collective thrust.
-        ``body_inputs``: ``body_inputs_from_wire`` of the same telemetry, if the caller has it."""
+    def _update(self, t_us: int, dt: float, smp: Sample, joint_rad: float) -> WrenchEstimate:
         io = self.io
-        dt, (a_b, w_b, _v, R, T, tau) = self._inputs(
-            t_us,
-            accel_frd,
-            gyro_frd,
-            vel_ned,
-            q_ned_frd,
-            motor_cmds,
-            thrust_n,
-            rotor_wrench,
-            body_inputs,
-        )
-        if self.state is None:
-            self.state = hybrid_init(a_b, w_b, R, T, io.m, io.J)
+        f_raw = smp.f_raw if smp.m == io.m else smp.force_for(io.m)
+        if self._s is None:
+            # hybrid_init: F = f_raw, e_L = L (no torque yet)
+            J0, J1, J2 = io.J_floats
+            w0, w1, w2 = smp.w
+            self._s = (list(f_raw), [J0 * w0, J1 * w1, J2 * w2], [0.0, 0.0, 0.0])
         elif dt > 0.0:
             # The momentum integral uses the previous sample's rotor torque (ZOH, as the Kalman).
-            self.state = self._step(a_b, w_b, R, T, dt)
-        self._tau_prev = tau
-        s = self.state
-        return io.finish(t_us, s.force_w.copy(), s.torque_b.copy(), R, joint_rad)
+            self._step(smp, f_raw, dt)
+        self._tau_prev = smp.tau
+        f, _e, t = self._s
+        return io.finish_floats(t_us, f[0], f[1], f[2], t[0], t[1], t[2], smp.R, smp.r, joint_rad)

@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import struct
 import sys
 import time
 from collections.abc import Sequence
@@ -60,13 +61,12 @@ from udt_sitl.observer import (
     KalmanWrenchObserver,
     ObserverDivergedError,
     WrenchEstimate,
-    body_inputs_from_wire,
+    sample_from_wire,
 )
 from udt_sitl.thrust import RotorModel
 
 __all__ = ["OffboardNode", "build_parser", "main"]
 
-_FLIP = np.array([1.0, -1.0, -1.0])
 #: Heartbeat loss on sim time (MAVSDK's 3 s heartbeat timeout, PROTOCOLS.md sec. 2).
 HEARTBEAT_TIMEOUT_US = 3_000_000
 #: Wall-clock gap without an IMU sample after which the last setpoint is re-sent (s); PX4
@@ -78,6 +78,28 @@ MSG_ID_LOCAL_POSITION_NED = 32
 UNUSED_STREAMS = (30, 33, 83, 331)
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_AUTOPILOT_INVALID = 8
+
+
+def _mcrf4xx_py(data: bytes, crc: int | None = 0xFFFF) -> int:
+    acc = mavlink2.x25crc()
+    acc.crc = 0xFFFF if crc is None else crc
+    acc.accumulate(data)
+    return int(acc.crc)
+
+
+try:  # the X.25 CRC of MAVLink in C (pymavlink and the link use it when installed)
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+except ImportError:  # pragma: no cover - exercised only without fastcrc
+    _mcrf4xx = _mcrf4xx_py  # type: ignore[assignment]
+
+
+_HDR9 = struct.Struct("<BBBBBBHB")  # MAVLink 2 header after STX: len .. msgid (mavlink-devguide)
+_DEBUG_VECT_ID = mavlink2.MAVLINK_MSG_ID_DEBUG_VECT
+_DEBUG_VECT_CRC = bytes([mavlink2.MAVLink_debug_vect_message.crc_extra])
+_SET_ATTITUDE_TARGET_ID = mavlink2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
+_SET_ATTITUDE_TARGET_CRC = bytes([mavlink2.MAVLink_set_attitude_target_message.crc_extra])
+_F_EXT = b"F_EXT"
+_M_EXT = b"M_EXT"
 
 
 def _msg_id(name: str) -> int:
@@ -113,10 +135,11 @@ class OffboardNode:
         self.rotors = RotorModel(scenario.vehicle)
         self._t_prev_us: int | None = None
         self.control_hz = scenario.companion.control_rate_hz
-        # Latest telemetry (wire frames as received).
+        # Latest telemetry (wire frames as received), as floats.
         self.q_ned_frd: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
-        self.pos_ned = np.zeros(3)
-        self.vel_ned = np.zeros(3)
+        self.pos_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.vel_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.m_b = scenario.vehicle.mass_body_kg
         self.motors: list[float] | None = None
         self.joint_rad: float | None = None
         self.armed = False
@@ -129,7 +152,8 @@ class OffboardNode:
         self.thrust_sp_n = 0.0
         self._last_hb_sent_us = -(10**12)
         self.acks: dict[int, int] = {}
-        self.last_setpoint: Any = None
+        # The arguments of the last SET_ATTITUDE_TARGET (``last_setpoint`` builds the message).
+        self._setpoint_fields: tuple[Any, ...] | None = None
         self.keepalives = 0
         self.est: WrenchEstimate | None = None
         self.est_h: WrenchEstimate | None = None
@@ -185,8 +209,8 @@ class OffboardNode:
         self.q_ned_frd = (msg.q1, msg.q2, msg.q3, msg.q4)
 
     def _on_local_position(self, msg: Any) -> None:
-        self.pos_ned = np.array([msg.x, msg.y, msg.z])
-        self.vel_ned = np.array([msg.vx, msg.vy, msg.vz])
+        self.pos_ned = (msg.x, msg.y, msg.z)
+        self.vel_ned = (msg.vx, msg.vy, msg.vz)
 
     def _on_motors(self, msg: Any) -> None:
         self.motors = self.d.motor_outputs(msg)
@@ -221,40 +245,38 @@ class OffboardNode:
             self.hb.feed(t_us)
             self._hb_pending = False
         acc, gyr = self.d.imu(msg)
-        self.step(t_us, np.array(acc), np.array(gyr))
+        self.step(t_us, acc, gyr)
 
-    def step(self, t_us: int, accel_frd: np.ndarray, gyro_frd: np.ndarray) -> None:
-        q = np.asarray(self.q_ned_frd, dtype=float)
+    def step(self, t_us: int, accel_frd: Sequence[float], gyro_frd: Sequence[float]) -> None:
+        q = self.q_ned_frd
         dt = (t_us - self._t_prev_us) * 1e-6 if self._t_prev_us is not None else 0.0
         self._t_prev_us = t_us
-        wrench: tuple[float, np.ndarray] | None = None
-        thrust: float | None = None
+        tau: tuple[float, float, float] = (0.0, 0.0, 0.0)
         if self.motors is not None:
             # Reported motor outputs -> rotor lag -> thrust and torques, once for both observers.
-            wrench = self.rotors.step(np.asarray(self.motors, dtype=float), dt)
+            thrust, tau = self.rotors.step_floats(self.motors, dt)
         else:
-            thrust = self.thrust_sp_n if self.armed else 0.0
+            # No motor feedback: the commanded collective thrust, torques unknown (taken as 0).
+            thrust = float(self.thrust_sp_n if self.armed else 0.0)
         alpha = self.joint_rad if self.joint_rad is not None else self.mission.joint_cmd_rad
         # The wire -> body conversion once for both observers (and R for the mission).
-        body = body_inputs_from_wire(accel_frd, gyro_frd, self.vel_ned, q)
+        smp = sample_from_wire(accel_frd, gyro_frd, self.vel_ned, q, thrust, tau, self.m_b)
         try:
-            self.est = self.kalman.update(
-                t_us, accel_frd, gyro_frd, self.vel_ned, q, None, thrust, alpha, wrench, body
-            )
-            self.est_h = self.hybrid.update(
-                t_us, accel_frd, gyro_frd, self.vel_ned, q, None, thrust, alpha, wrench, body
-            )
+            self.est = self.kalman.update_sample(t_us, smp, alpha)
+            self.est_h = self.hybrid.update_sample(t_us, smp, alpha)
         except ObserverDivergedError as exc:
             if self.estimate_ok:
                 self._say(str(exc))
             self.estimate_ok = False
         used = self.est_h if self.use_hybrid else self.est
         f_loop = used.f_e_n if (used is not None and self.estimate_ok) else math.nan
-        R = body[3]
+        R = smp.R
+        p0, p1, p2 = self.pos_ned
+        v0, v1, v2 = self.vel_ned
         tel = Telemetry(
             t_us,
-            self.pos_ned * _FLIP,
-            self.vel_ned * _FLIP,
+            np.array([p0, -p1, -p2]),  # NED -> NWU (the bits of * (1, -1, -1))
+            np.array([v0, -v1, -v2]),
             R,
             armed=self.armed,
             mode_ok=self.mode == self.d.offboard_mode,
@@ -267,7 +289,7 @@ class OffboardNode:
         )
         sp, requests = self.mission.step(tel)
         self.thrust_sp_n = sp.thrust_n
-        out: list[Any] = []
+        out: list[Any] = []  # message objects, or (msgid, crc_extra, payload) of the fast path
         if t_us - self._last_hb_sent_us >= 1_000_000:
             self._last_hb_sent_us = t_us
             out.append(
@@ -277,27 +299,80 @@ class OffboardNode:
             )
         for req, value in requests:
             out.extend(self._request(req, value, t_us))
+        d = self.d
         if self.est is not None and self.estimate_ok:
-            f_ned = self.est.force_w * _FLIP
-            m_ned = (R @ self.est.torque_b) * _FLIP
-            out.append(self.d.debug_vect("F_EXT", t_us, f_ned))
-            out.append(self.d.debug_vect("M_EXT", t_us, m_ned))
-        self.last_setpoint = self.d.attitude_target(
-            t_us // 1000, sp.q_ned_frd.tolist(), sp.thrust_norm
+            # world NED: (x, -y, -z) of W (the bits of * (1, -1, -1)); R @ tau numpy's product
+            f0, f1, f2 = self.est.force_w_floats
+            m0, m1, m2 = (R @ np.array(self.est.torque_floats)).tolist()
+            out.append(
+                (_DEBUG_VECT_ID, _DEBUG_VECT_CRC, d.debug_vect_payload(_F_EXT, t_us, f0, -f1, -f2))
+            )
+            out.append(
+                (_DEBUG_VECT_ID, _DEBUG_VECT_CRC, d.debug_vect_payload(_M_EXT, t_us, m0, -m1, -m2))
+            )
+        fields = d.attitude_target_fields(t_us // 1000, sp.q_ned_frd.tolist(), sp.thrust_norm)
+        self._setpoint_fields = fields
+        out.append(
+            (
+                _SET_ATTITUDE_TARGET_ID,
+                _SET_ATTITUDE_TARGET_CRC,
+                d.pack_attitude_target(fields),
+            )
         )
-        out.append(self.last_setpoint)
         self._send_step(out)
         self.steps += 1
         self._record(t_us, sp)
 
+    @property
+    def last_setpoint(self) -> Any:
+        """The last SET_ATTITUDE_TARGET as a pymavlink message (the keep-alive re-sends it)."""
+        f = self._setpoint_fields
+        return None if f is None else self.d.mav.set_attitude_target_encode(*f)
+
     def _send_step(self, msgs: list[Any]) -> None:
         """The step's messages in order, as ONE write: on UDP one datagram with several MAVLink
         frames (PX4 and ArduPilot parse every frame of a datagram), which keeps the setpoint
-        last and costs one sendto instead of three to five per step."""
+        last and costs one sendto instead of three to five per step. An item is a pymavlink
+        message (``Link.encode``) or (msgid, crc_extra, payload) of a message packed by the
+        dialect, framed here as ``Link.encode`` frames it (the same bytes, tested); a signed
+        link frames everything through ``Link.encode``."""
         link = self.link
-        frames = [link.encode(m) for m in msgs]
+        mav = link.mav
+        signed = mav.signing.sign_outgoing
+        frames: list[bytes] = []
+        for m in msgs:
+            if type(m) is not tuple:
+                frames.append(link.encode(m))
+                continue
+            msgid, crc_extra, payload = m
+            if signed:
+                frames.append(link.encode(self._message(msgid, payload)))
+                continue
+            # MAVLink 2 truncates trailing zero bytes of the payload (at least one byte stays).
+            plen = len(payload.rstrip(b"\x00")) or 1
+            if plen < len(payload):
+                payload = payload[:plen]
+            seq = mav.seq
+            mav.seq = (seq + 1) & 0xFF
+            head = _HDR9.pack(
+                plen, 0, 0, seq, mav.srcSystem, mav.srcComponent, msgid & 0xFFFF, msgid >> 16
+            )
+            crc = _mcrf4xx(crc_extra, _mcrf4xx(head + payload, 0xFFFF))
+            frames.append(b"\xfd" + head + payload + crc.to_bytes(2, "little"))
         link.counters.sent += len(frames)
         link.send_bytes(b"".join(frames))
+
+    def _message(self, msgid: int, payload: bytes) -> Any:
+        """The pymavlink message of a dialect-packed payload (the signed path only)."""
+        cls = mavlink2.mavlink_map[msgid]
+        values = list(cls.unpacker.unpack(payload))
+        if msgid == _SET_ATTITUDE_TARGET_ID:
+            t, q0, q1, q2, q3, r, p, y, thrust, sysid, comp, mask = values
+            return self.d.mav.set_attitude_target_encode(
+                t, sysid, comp, mask, [q0, q1, q2, q3], r, p, y, thrust
+            )
+        t, x, y, z, name = values
+        return self.d.mav.debug_vect_encode(name.rstrip(b"\x00"), t, x, y, z)
 
     def _request(self, req: Request, value: float, t_us: int) -> list[Any]:
         d = self.d
@@ -326,20 +401,44 @@ class OffboardNode:
             self.hold["hybrid"].append(fh)
         if not tap.enabled:
             return
-        # One log_many per step (the same lines as eight log calls, without a dict and a
-        # json.dumps per record: ~200 us a step before).
+        # One formatted write per step: the lines log_many writes for these eight records
+        # (repr of each float, what json.dumps writes), when every value is finite; otherwise
+        # log_many (NaN / inf go through json there). ~200 us a step with eight log calls.
+        des, thr, thn = float(sp.force_des_n), float(sp.thrust_n), float(sp.thrust_norm)
+        roll, alpha = float(sp.roll_rad), float(sp.alpha_rad)
+        fe = self.est.force_e_floats if self.est is not None else None
+        fe_sum = (fe[0] + fe[1] + fe[2]) if fe is not None else 0.0
+        if math.isfinite(des + fk + fh + thr + thn + roll + alpha + fe_sum):
+            t = int(t_us)
+            head = f'{{"t":{t},"p":"companion/'
+            fe_line = (
+                "" if fe is None else f'{head}force_est_e","v":[{fe[0]!r},{fe[1]!r},{fe[2]!r}]}}\n'
+            )
+            tap.write_lines(
+                t,
+                f'{head}force_des_n","v":{des!r}}}\n'
+                f'{head}force_est_n","v":{fk!r}}}\n'
+                f'{head}force_est_hybrid_n","v":{fh!r}}}\n'
+                f"{fe_line}"
+                f'{head}thrust_sp_n","v":{thr!r}}}\n'
+                f'{head}thrust_sp_norm","v":{thn!r}}}\n'
+                f'{head}roll_sp_rad","v":{roll!r}}}\n'
+                f'{head}alpha_sp_rad","v":{alpha!r}}}\n',
+                8 if fe is not None else 7,
+            )
+            return
         items: list[tuple[str, float | Sequence[float]]] = [
-            ("companion/force_des_n", float(sp.force_des_n)),
+            ("companion/force_des_n", des),
             ("companion/force_est_n", fk),
             ("companion/force_est_hybrid_n", fh),
         ]
-        if self.est is not None:
-            items.append(("companion/force_est_e", self.est.force_e.tolist()))
+        if fe is not None:
+            items.append(("companion/force_est_e", list(fe)))
         items += [
-            ("companion/thrust_sp_n", float(sp.thrust_n)),
-            ("companion/thrust_sp_norm", float(sp.thrust_norm)),
-            ("companion/roll_sp_rad", float(sp.roll_rad)),
-            ("companion/alpha_sp_rad", float(sp.alpha_rad)),
+            ("companion/thrust_sp_n", thr),
+            ("companion/thrust_sp_norm", thn),
+            ("companion/roll_sp_rad", roll),
+            ("companion/alpha_sp_rad", alpha),
         ]
         tap.log_many(t_us, items)
 

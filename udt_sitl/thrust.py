@@ -18,6 +18,7 @@ body clockwise: its drag moment is -k_m/k_f T_i about +Z_B (FLU).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -92,6 +93,7 @@ class RotorModel:
             [self.pos_b[:, 1], -self.pos_b[:, 0], self.km_over_kf * self.spin]
         )
         self.omega = np.zeros(4)
+        self._torque_rows: list[list[float]] = self.torque_map.tolist()
         self._lag_dt: float | None = None
         self._a_up = self._a_dn = 1.0
 
@@ -104,6 +106,13 @@ class RotorModel:
 
     def step(self, cmds: Vec, dt_s: float) -> tuple[float, Vec]:
         """Advance the rotor lag by dt with commands held; (collective thrust N, torque_b N m)."""
+        T, tau = self.step_floats(cmds, dt_s)
+        return T, np.array(tau)
+
+    def step_floats(
+        self, cmds: Sequence[float] | Vec, dt_s: float
+    ) -> tuple[float, tuple[float, float, float]]:
+        """``step`` with the torques as a tuple of floats (the companion's hot path)."""
         if dt_s != self._lag_dt:
             # The lag factors of rotor_lag_step, cached: the control period rarely changes.
             self._lag_dt = dt_s
@@ -112,26 +121,34 @@ class RotorModel:
         # Four rotors: plain floats beat small-array numpy calls here (hot path, 50..250 Hz).
         lo, span = self.omega_min, self.omega_max - self.omega_min
         kf = self.k_f
+        a_up, a_dn = self._a_up, self._a_dn
         thrusts = [0.0, 0.0, 0.0, 0.0]
-        om = self.omega
+        om = self._omega
         for i in range(4):
             c = float(cmds[i])
             c = 0.0 if c < 0.0 else 1.0 if c > 1.0 else c
             wc = lo + c * span
-            w = float(om[i])
-            w += (self._a_up if wc > w else self._a_dn) * (wc - w)
+            w = om[i]
+            w += (a_up if wc > w else a_dn) * (wc - w)
             om[i] = w
             thrusts[i] = kf * w * w
-        m = self.torque_map
+        m0, m1, m2 = self._torque_rows
         t0, t1, t2, t3 = thrusts
-        tau = np.array(
-            [
-                m[0, 0] * t0 + m[0, 1] * t1 + m[0, 2] * t2 + m[0, 3] * t3,
-                m[1, 0] * t0 + m[1, 1] * t1 + m[1, 2] * t2 + m[1, 3] * t3,
-                m[2, 0] * t0 + m[2, 1] * t1 + m[2, 2] * t2 + m[2, 3] * t3,
-            ]
+        tau = (
+            m0[0] * t0 + m0[1] * t1 + m0[2] * t2 + m0[3] * t3,
+            m1[0] * t0 + m1[1] * t1 + m1[2] * t2 + m1[3] * t3,
+            m2[0] * t0 + m2[1] * t1 + m2[2] * t2 + m2[3] * t3,
         )
         return t0 + t1 + t2 + t3, tau
+
+    @property
+    def omega(self) -> Vec:
+        """The rotor speeds (rad/s); kept as floats, returned as a copy."""
+        return np.array(self._omega)
+
+    @omega.setter
+    def omega(self, value: Vec) -> None:
+        self._omega = [float(w) for w in np.asarray(value, dtype=float).reshape(4)]
 
     def wrench(self) -> tuple[float, Vec]:
         t_i = self.k_f * self.omega * self.omega

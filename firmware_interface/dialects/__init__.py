@@ -20,6 +20,7 @@ constructors. Frames on the wire: world NED, body FRD; quaternions (w, x, y, z) 
 from __future__ import annotations
 
 import math
+import struct
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from typing import Any, NamedTuple, Protocol
@@ -115,6 +116,25 @@ TargetLike = Target | tuple[int, int] | None
 _BUILDER = mavlink2.MAVLink(None, 255, 190)
 
 
+# Payload packers of the two messages a companion sends every control step (wire order of the
+# generated classes; checked against them at import, and byte for byte in the tests).
+_DEBUG_VECT = struct.Struct("<Qfff10s")
+_SET_ATTITUDE_TARGET = struct.Struct("<I4fffffBBB")
+assert mavlink2.MAVLink_debug_vect_message.unpacker.format == _DEBUG_VECT.format
+assert mavlink2.MAVLink_debug_vect_message.ordered_fieldnames == [
+    "time_usec",
+    "x",
+    "y",
+    "z",
+    "name",
+]
+assert mavlink2.MAVLink_set_attitude_target_message.unpacker.format == _SET_ATTITUDE_TARGET.format
+assert mavlink2.MAVLink_set_attitude_target_message.ordered_fieldnames == [
+    "time_boot_ms", "q", "body_roll_rate", "body_pitch_rate", "body_yaw_rate", "thrust",
+    "target_system", "target_component", "type_mask",
+]  # fmt: skip
+
+
 def _finite(name: str, value: float) -> float:
     v = float(value)
     if not math.isfinite(v):
@@ -125,14 +145,19 @@ def _finite(name: str, value: float) -> float:
 def _unit_quaternion(q_wxyz: Sequence[float]) -> list[float]:
     if len(q_wxyz) != 4:
         raise DialectError(f"quaternion must have 4 components (w, x, y, z), got {len(q_wxyz)}")
-    q = [_finite("quaternion component", c) for c in q_wxyz]
-    norm = math.sqrt(sum(c * c for c in q))
+    w, x, y, z = (float(c) for c in q_wxyz)
+    isfinite = math.isfinite
+    if not (isfinite(w) and isfinite(x) and isfinite(y) and isfinite(z)):
+        q = [_finite("quaternion component", c) for c in q_wxyz]  # raises with the value
+    # the sum in order, as sum() of the squares
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
     if abs(norm - 1.0) > Q_UNIT_TOL:
+        q = [w, x, y, z]
         raise DialectError(
             f"quaternion (w, x, y, z) = {q} has norm {norm:.6f}; it must be unit within "
             f"{Q_UNIT_TOL:g} (ArduPilot refuses it otherwise)"
         )
-    return [c / norm for c in q]
+    return [w / norm, x / norm, y / norm, z / norm]
 
 
 def _thrust_norm(thrust: float) -> float:
@@ -324,6 +349,32 @@ class Dialect(ABC):
     ) -> Msg:
         """SET_ATTITUDE_TARGET (82): attitude q (w, x, y, z; NED -> FRD), normalized collective
         thrust in [0, 1], optional body rates (rad/s FRD; all three used, or all ignored)."""
+        return self.mav.set_attitude_target_encode(
+            *self.attitude_target_fields(
+                time_boot_ms, q_ned_frd_wxyz, thrust_norm, body_rates, target
+            )
+        )
+
+    @staticmethod
+    def pack_attitude_target(
+        fields: tuple[int, int, int, int, list[float], float, float, float, float],
+    ) -> bytes:
+        """The MAVLink payload of ``attitude_target`` from its ``attitude_target_fields`` (the
+        same bytes without pymavlink's message object: the companion sends one every step)."""
+        t, sysid, comp, mask, q, r, p, y, thrust = fields
+        return _SET_ATTITUDE_TARGET.pack(
+            t, q[0], q[1], q[2], q[3], r, p, y, thrust, sysid, comp, mask
+        )
+
+    def attitude_target_fields(
+        self,
+        time_boot_ms: int,
+        q_ned_frd_wxyz: Sequence[float],
+        thrust_norm: float,
+        body_rates: Sequence[float] | None = None,
+        target: TargetLike = None,
+    ) -> tuple[int, int, int, int, list[float], float, float, float, float]:
+        """The checked arguments of ``set_attitude_target_encode`` for ``attitude_target``."""
         q = _unit_quaternion(q_ned_frd_wxyz)
         thrust = self._check_thrust(thrust_norm)
         if body_rates is None:
@@ -335,8 +386,9 @@ class Dialect(ABC):
             rates = [_finite("body rate", r) for r in body_rates]
             mask = 0
         t = self._t(target)
-        return self.mav.set_attitude_target_encode(
-            int(time_boot_ms) & 0xFFFFFFFF, t.system, t.component, mask, q, *rates, thrust,
+        return (
+            int(time_boot_ms) & 0xFFFFFFFF, t.system, t.component, mask, q,
+            rates[0], rates[1], rates[2], thrust,
         )  # fmt: skip
 
     def offboard_setup(
@@ -382,6 +434,13 @@ class Dialect(ABC):
             raise DialectError(f"DEBUG_VECT name {name!r} is longer than 10 characters")
         x, y, z = (float(v) for v in xyz)
         return self.mav.debug_vect_encode(raw, int(time_usec), x, y, z)
+
+    @staticmethod
+    def debug_vect_payload(name: bytes, time_usec: int, x: float, y: float, z: float) -> bytes:
+        """The MAVLink payload of ``debug_vect`` (the same bytes; ``name`` already ASCII)."""
+        if len(name) > 10:
+            raise DialectError(f"DEBUG_VECT name {name!r} is longer than 10 characters")
+        return _DEBUG_VECT.pack(int(time_usec), float(x), float(y), float(z), name)
 
     # -- telemetry --------------------------------------------------------------------------
 

@@ -194,3 +194,21 @@ def test_force_loop_well_posed_with_friction(beta_deg: float, roll_deg: float) -
     net = thrust_w - np.array([0, 0, Gt])
     assert_allclose(net @ n, float(pose.force_n), rtol=1e-9)
     assert_allclose(net @ t_dir, 0.0, atol=1e-9)
+
+
+def test_attitude_setpoint_floats_are_the_frames_form_bit_for_bit() -> None:
+    # The plain-float setpoint (the mission's hot path) against euler_to_rot / rot_to_quat /
+    # quat_w_b_to_ned_frd of firmware_interface.frames: the same bits (signs of zero too), in
+    # every branch of Shepperd's method (large angles reach the non-trace branches).
+    import numpy as np
+
+    from udt_sitl.controller import attitude_setpoint_floats, attitude_setpoint_reference
+
+    rng = np.random.default_rng(3)
+    for k in range(3000):
+        r, p, y = rng.uniform(-math.pi, math.pi, 3) if k % 2 else rng.normal(0.0, 0.2, 3)
+        y = 0.0 if k % 3 == 0 else y
+        ref = attitude_setpoint_reference(r, p, y)
+        got = np.array(attitude_setpoint_floats(r, p, y))
+        assert np.array_equal(got, ref)
+        assert np.array_equal(np.signbit(got), np.signbit(ref))

@@ -314,3 +314,24 @@ def test_offboard_setup_parameters() -> None:
     }
     ap = {m.param_id: m.param_value for m in ArduPilotDialect(mav).offboard_setup(arm_cfg=arm)}
     assert ap == {"GUID_OPTIONS": 8.0, f"SERVO{arm.ardupilot_servo}_FUNCTION": 0.0}
+
+
+@pytest.mark.parametrize("dialect", [Px4Dialect(), ArduPilotDialect()])
+def test_step_payloads_are_pymavlink_bytes(dialect: Px4Dialect | ArduPilotDialect) -> None:
+    # The companion packs DEBUG_VECT and SET_ATTITUDE_TARGET without message objects: the
+    # payloads must be the bytes pymavlink's own packer writes (then framed by the node).
+    q = [math.cos(0.2), math.sin(0.2), 0.0, -0.0]
+    fields = dialect.attitude_target_fields(123456, q, 0.4321)
+    msg = dialect.attitude_target(123456, q, 0.4321)
+    ref = mavlink2.MAVLink_set_attitude_target_message.unpacker.pack(
+        msg.time_boot_ms, *msg.q, msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate,
+        msg.thrust, msg.target_system, msg.target_component, msg.type_mask,
+    )  # fmt: skip
+    assert dialect.pack_attitude_target(fields) == ref
+    dv = dialect.debug_vect("F_EXT", 987654321, [0.1, -2.5, 3e-7])
+    ref = mavlink2.MAVLink_debug_vect_message.unpacker.pack(
+        dv.time_usec, dv.x, dv.y, dv.z, b"F_EXT"
+    )
+    assert dialect.debug_vect_payload(b"F_EXT", 987654321, 0.1, -2.5, 3e-7) == ref
+    with pytest.raises(DialectError):
+        dialect.pack_attitude_target(dialect.attitude_target_fields(0, [2.0, 0, 0, 0], 0.5))

@@ -424,3 +424,62 @@ def test_float_forms_are_the_reference_forms_bit_for_bit() -> None:
         assert np.array_equal(est.force_e, fe_ref)
         assert_allclose(est.force_e, force_in_e(f_ref, R, alpha), atol=1e-12)
     assert hyb.io.calibrated
+
+
+def test_steady_gain_float_step_is_the_array_step_bit_for_bit() -> None:
+    # _SteadyGain.step_floats (the hot path) against _SteadyGain.step (numpy's products) on
+    # converged filters of both kinds: the very same bits, and the fast form really engages.
+    from udt_sitl.observer import _SteadyGain
+
+    rng = np.random.default_rng(31)
+    obs = KalmanWrenchObserver(SC, steady_state_gain=False)
+    R = rot_x(math.radians(-4.0))
+    T = hover_thrust()
+    for t, a, g, v, q in synth(600, lambda k: np.zeros(3), rng, R, T):
+        obs.update(t, a, g, v, q, thrust_n=T)
+    for kf, nz in ((obs.kf_t, 6), (obs.kf_r, 3)):
+        ss = _SteadyGain()
+        ss.F, ss.B, ss.H, ss.K = kf.F, kf.B, kf.H, kf.K.copy()
+        ss._structure()
+        assert ss.fast
+        x0 = kf.x.copy()
+        for _ in range(50):
+            u = rng.normal(size=3).tolist()
+            z = rng.normal(0.0, 3.0, nz).tolist()
+            kf.x = x0.copy()
+            ss.step(kf, np.array(u).reshape(3, 1), np.array(z).reshape(nz, 1))
+            ref = kf.x.copy()
+            kf.x = x0.copy()
+            out = ss.step_floats(kf, u, z)
+            assert np.array_equal(kf.x, ref)
+            assert out == ref[:, 0].tolist()
+            x0 = ref
+
+
+def test_sample_path_is_the_update_path_bit_for_bit() -> None:
+    # The node's path (sample_from_wire + update_sample, one conversion for both observers)
+    # gives the bits of update() with the wire arrays, both observers, through calibration.
+    from udt_sitl.observer import sample_from_wire
+
+    rng = np.random.default_rng(37)
+    pairs = [
+        (KalmanWrenchObserver(SC), KalmanWrenchObserver(SC)),
+        (HybridWrenchObserver(SC), HybridWrenchObserver(SC)),
+    ]
+    for k in range(700):
+        t = 20_000 * (k + 1)
+        a = rng.normal(0.0, 0.5, 3) + np.array([0.0, 0.0, -G])
+        w, v = rng.normal(0.0, 0.2, 3), rng.normal(0.0, 0.2, 3)
+        q = rng.normal(size=4) * 0.1 + np.array([1.0, 0.0, 0.0, 0.0])
+        q /= np.linalg.norm(q)
+        T, tau = float(rng.uniform(6.0, 10.0)), rng.normal(0.0, 0.02, 3)
+        smp = sample_from_wire(a.tolist(), w.tolist(), v.tolist(), q.tolist(), T, tau, M_B)
+        for ref_obs, fast_obs in pairs:
+            if k == 200:
+                ref_obs.start_calibration(t)
+                fast_obs.start_calibration(t)
+            e1 = ref_obs.update(t, a, w, v, q, rotor_wrench=(T, tau), joint_rad=-0.7)
+            e2 = fast_obs.update_sample(t, smp, -0.7)
+            for name in ("force_w", "torque_b", "force_e", "raw_force_w"):
+                assert np.array_equal(getattr(e1, name), getattr(e2, name)), name
+    assert pairs[0][1].calibrated and pairs[0][1]._ss_t.fast and pairs[0][1]._ss_r.fast
