@@ -12,8 +12,10 @@ second that reports OFFBOARD and armed) is fed to ``Link.feed`` and dispatched t
 with seeded sensor noise, so the mission walks STREAM .. TAKEOFF and stays there; both
 observers, the mission step, the MAVLink encoding of the step's messages and (unless
 ``--no-record``) the ``companion/*`` records run every step. Sends go nowhere (a udpin link
-without a peer makes no syscall). Reported (the fastest of ``--repeat`` runs): CPU and wall microseconds per control step (parse +
-dispatch + step + encode + records), and the time to import ``udt_sitl.offboard``.
+without a peer makes no syscall). Reported (the fastest of ``--repeat`` runs): CPU and wall
+microseconds per control step (parse + dispatch + step + encode + records), the CPU per step of
+the second half alone (both Kalman filters on their converged gain by then), and the time to
+import ``udt_sitl.offboard``.
 """
 
 from __future__ import annotations
@@ -97,10 +99,15 @@ def bench(case: int, steps: int, record: bool, profile: bool = False) -> dict[st
 
             prof = Profiler(interval=0.0001)
             prof.start()
+        half = len(data) // 2
         t0, c0 = time.perf_counter(), time.process_time()
-        for d in data:
+        for d in data[:half]:
+            dispatch(feed(d))
+        steps_half, c_half = node.steps, time.process_time()
+        for d in data[half:]:
             dispatch(feed(d))
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        cpu_late = time.process_time() - c_half
         if prof is not None:
             prof.stop()
             print(prof.output_text(unicode=False, color=False))
@@ -113,6 +120,10 @@ def bench(case: int, steps: int, record: bool, profile: bool = False) -> dict[st
         "wall_s": wall,
         "us_per_step": 1e6 * wall / max(1, node.steps),
         "cpu_us_per_step": 1e6 * cpu / max(1, node.steps),
+        # The second half only: both Kalman filters on their converged gain (the translational
+        # one runs filterpy's full update for its first ~7 s of sim time, ~100 us a step).
+        "cpu_us_per_step_late": 1e6 * cpu_late / max(1, node.steps - steps_half),
+        "kalman_steady_gain": [node.kalman._ss_t.active, node.kalman._ss_r.active],
     }
 
 
@@ -149,7 +160,9 @@ def main() -> int:
             f"companion in process: {r['cpu_us_per_step']:.0f} us CPU "
             f"({r['us_per_step']:.0f} us wall) per control step over "
             f"{r['steps']} steps (records {'on' if r['record'] else 'off'}, ended in "
-            f"{r['phase']}); import udt_sitl.offboard {r['import_s'] * 1e3:.0f} ms"
+            f"{r['phase']}); second half (converged Kalman gains) "
+            f"{r['cpu_us_per_step_late']:.0f} us; import udt_sitl.offboard "
+            f"{r['import_s'] * 1e3:.0f} ms"
         )
     return 0
 

@@ -141,6 +141,19 @@ FINAL = (Phase.DONE, Phase.ABORTED)
 PRE_FLIGHT = (Phase.WAIT_HEARTBEAT, Phase.STREAM, Phase.OFFBOARD, Phase.ARM)
 IN_CONTACT = (Phase.CONTACT, Phase.INTERACT, Phase.HOLD)
 FORCE_LOOP = (Phase.INTERACT, Phase.HOLD)
+#: The phases flown on the free-flight laws, and those that command zero thrust (sets: one
+#: membership test per control step).
+FREE_FLIGHT = frozenset(
+    (
+        Phase.TAKEOFF,
+        Phase.SET_JOINT,
+        Phase.GOTO_APPROACH,
+        Phase.APPROACH,
+        Phase.RETREAT,
+        Phase.LAND,
+    )
+)
+GROUNDED = frozenset((Phase.DISARM, *FINAL, *PRE_FLIGHT))
 
 
 class MissionPlanError(ValueError):
@@ -515,14 +528,7 @@ class Mission:
                 req.append((Request.ARM, 0.0))
 
         ph = self.phase
-        if ph in (
-            Phase.TAKEOFF,
-            Phase.SET_JOINT,
-            Phase.GOTO_APPROACH,
-            Phase.APPROACH,
-            Phase.RETREAT,
-            Phase.LAND,
-        ):
+        if ph in FREE_FLIGHT:
             assert self._seg is not None
             ref, vref, arrived = self._seg.at(t)
             pos, vel = tel.pos_w.tolist(), tel.vel_w.tolist()
@@ -532,7 +538,7 @@ class Mission:
         elif ph in IN_CONTACT:
             T, roll, pitch, yaw, force_des = self._contact_step(tel, dt)
         ph = self.phase
-        if ph in (Phase.DISARM, *FINAL, *PRE_FLIGHT):
+        if ph in GROUNDED:
             T, roll, pitch, yaw = 0.0, 0.0, 0.0, 0.0
             if ph is Phase.DISARM:
                 if not tel.armed:

@@ -377,18 +377,20 @@ class Sample:
         tau: F3,
         m_kg: float,
         r: list[list[float]] | None = None,
+        f_raw: list[float] | None = None,
     ) -> None:
         self.a, self.w, self.v, self.R, self.T, self.tau = a, w, v, R, T, tau
         self.r = R.tolist() if r is None else r
         self.m = m_kg
-        self.f_raw = self.force_for(m_kg)
+        self.f_raw = self.force_for(m_kg) if f_raw is None else f_raw
 
     def force_for(self, m_kg: float) -> list[float]:
         """``accel_force_w``: R (m a - T e3), element-wise in floats, the product numpy's."""
         a0, a1, a2 = self.a
         T = self.T
         v = np.array([m_kg * a0 - T * 0.0, m_kg * a1 - T * 0.0, m_kg * a2 - T * 1.0])
-        f: list[float] = (self.R @ v).tolist()
+        # R.dot: numpy's matmul of R @ v (the same BLAS product and bits, tested), faster
+        f: list[float] = self.R.dot(v).tolist()
         return f
 
 
@@ -401,18 +403,31 @@ def sample_from_wire(
     tau_b: Sequence[float],
     m_kg: float,
 ) -> Sample:
-    """``body_inputs_from_wire`` and the rotor wrench as a ``Sample`` (the same bits)."""
-    a, g, v = accel_frd, gyro_frd, vel_ned
-    r = _rows_ned_frd_to_R_W_B(q_ned_frd)
+    """``body_inputs_from_wire`` and the rotor wrench as a ``Sample`` (the same bits;
+    ``_rows_ned_frd_to_R_W_B`` and ``Sample.force_for`` written in line: once per step)."""
+    a, g, v, q = accel_frd, gyro_frd, vel_ned, q_ned_frd
+    w, x, y, z = float(q[0]), float(q[1]), -float(q[2]), -float(q[3])
+    n = w * w + x * x + y * y + z * z
+    s = 2.0 / n if n > 0.0 else 0.0
+    r00, r01, r02 = 1.0 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)
+    r10, r11, r12 = s * (x * y + w * z), 1.0 - s * (x * x + z * z), s * (y * z - w * x)
+    r20, r21, r22 = s * (x * z - w * y), s * (y * z + w * x), 1.0 - s * (x * x + y * y)
+    R = np.array([r00, r01, r02, r10, r11, r12, r20, r21, r22]).reshape(3, 3)
+    a0, a1, a2 = float(a[0]), -float(a[1]), -float(a[2])
+    T = float(thrust_n)
+    f_raw: list[float] = R.dot(
+        np.array([m_kg * a0 - T * 0.0, m_kg * a1 - T * 0.0, m_kg * a2 - T * 1.0])
+    ).tolist()
     return Sample(
-        (float(a[0]), -float(a[1]), -float(a[2])),
+        (a0, a1, a2),
         (float(g[0]), -float(g[1]), -float(g[2])),
         (float(v[0]), -float(v[1]), -float(v[2])),
-        np.array(r),
-        float(thrust_n),
+        R,
+        T,
         (float(tau_b[0]), float(tau_b[1]), float(tau_b[2])),
         m_kg,
-        r,
+        [[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]],
+        f_raw,
     )
 
 
@@ -596,7 +611,7 @@ class _Inputs:
                 self._cal_end_us = None
                 self.calibrated = True
         if self.calibrated:
-            b0, b1, b2 = (R @ self.bias_f_b).tolist()
+            b0, b1, b2 = R.dot(self.bias_f_b).tolist()
             f0, f1, f2 = f0 - b0, f1 - b1, f2 - b2
             bt = self.bias_t_b
             t0, t1, t2 = t0 - float(bt[0]), t1 - float(bt[1]), t2 - float(bt[2])
@@ -675,9 +690,8 @@ class _SteadyGain:
 
     def watch(self, kf: KalmanFilter) -> None:
         P = kf.P
-        if self.P_prev is not None and np.max(np.abs(P - self.P_prev)) <= self.rtol * np.max(
-            np.abs(P)
-        ):
+        # ndarray methods: np.max's Python wrapper costs more than the 6x6 reduction
+        if self.P_prev is not None and abs(P - self.P_prev).max() <= self.rtol * abs(P).max():
             self.count += 1
         else:
             self.count = 0
@@ -738,10 +752,12 @@ class _SteadyGain:
             x4 + 0.0,
             x5 + 0.0,
         ]
-        y = np.array([[z[i] - p[j]] for i, j in enumerate(self.sel)])
-        (k0,), (k1,), (k2,), (k3,), (k4,), (k5,) = (self.K @ y).tolist()
+        # K.dot of the 1-D residual: the product K @ y of the (n, 1) column (the same BLAS
+        # product and bits, tested), without the column's overhead
+        y = np.array([z[i] - p[j] for i, j in enumerate(self.sel)])
+        k0, k1, k2, k3, k4, k5 = self.K.dot(y).tolist()
         xn = [p[0] + k0, p[1] + k1, p[2] + k2, p[3] + k3, p[4] + k4, p[5] + k5]
-        self._x_obj = kf.x = np.array([[xn[0]], [xn[1]], [xn[2]], [xn[3]], [xn[4]], [xn[5]]])
+        self._x_obj = kf.x = np.array(xn).reshape(6, 1)
         self._x_floats = xn
         return xn
 
