@@ -303,7 +303,7 @@ class OffboardNode:
         if self.est is not None and self.estimate_ok:
             # world NED: (x, -y, -z) of W (the bits of * (1, -1, -1)); R @ tau numpy's product
             f0, f1, f2 = self.est.force_w_floats
-            m0, m1, m2 = (R @ np.array(self.est.torque_floats)).tolist()
+            m0, m1, m2 = R.dot(np.array(self.est.torque_floats)).tolist()
             out.append(
                 (_DEBUG_VECT_ID, _DEBUG_VECT_CRC, d.debug_vect_payload(_F_EXT, t_us, f0, -f1, -f2))
             )
@@ -357,8 +357,10 @@ class OffboardNode:
             head = _HDR9.pack(
                 plen, 0, 0, seq, mav.srcSystem, mav.srcComponent, msgid & 0xFFFF, msgid >> 16
             )
-            crc = _mcrf4xx(crc_extra, _mcrf4xx(head + payload, 0xFFFF))
-            frames.append(b"\xfd" + head + payload + crc.to_bytes(2, "little"))
+            body = head + payload
+            # X.25 is a running CRC: over body + crc_extra in one call = body, then crc_extra
+            crc = _mcrf4xx(body + crc_extra, 0xFFFF)
+            frames.append(b"\xfd" + body + crc.to_bytes(2, "little"))
         link.counters.sent += len(frames)
         link.send_bytes(b"".join(frames))
 
