@@ -662,6 +662,7 @@ class _SteadyGain:
         "H",
         "K",
         "P_prev",
+        "_pairs",
         "_x_floats",
         "_x_obj",
         "active",
@@ -684,6 +685,7 @@ class _SteadyGain:
         self.fo: list[float] = []
         self.bo: list[float] = []
         self.sel: list[int] = []
+        self._pairs: list[tuple[int, int]] = []
         self._x_obj: Mat | None = None
         self._x_floats: list[float] = []
         self.F = self.B = self.H = self.K = np.zeros((0, 0))
@@ -711,6 +713,7 @@ class _SteadyGain:
         self.fo = [float(F[i, half + i]) for i in range(half)]
         self.bo = [float(B[i, i]) for i in range(half)]
         self.sel = [int(np.argmax(H[i])) for i in range(H.shape[0])]
+        self._pairs = list(enumerate(self.sel))
         F_exp = np.eye(nx)
         F_exp[:half, half:] = np.diag(self.fo)
         B_exp = np.zeros((nx, half))
@@ -754,7 +757,7 @@ class _SteadyGain:
         ]
         # K.dot of the 1-D residual: the product K @ y of the (n, 1) column (the same BLAS
         # product and bits, tested), without the column's overhead
-        y = np.array([z[i] - p[j] for i, j in enumerate(self.sel)])
+        y = np.array([z[i] - p[j] for i, j in self._pairs])
         k0, k1, k2, k3, k4, k5 = self.K.dot(y).tolist()
         xn = [p[0] + k0, p[1] + k1, p[2] + k2, p[3] + k3, p[4] + k4, p[5] + k5]
         self._x_obj = kf.x = np.array(xn).reshape(6, 1)

@@ -145,7 +145,8 @@ def _finite(name: str, value: float) -> float:
 def _unit_quaternion(q_wxyz: Sequence[float]) -> list[float]:
     if len(q_wxyz) != 4:
         raise DialectError(f"quaternion must have 4 components (w, x, y, z), got {len(q_wxyz)}")
-    w, x, y, z = (float(c) for c in q_wxyz)
+    w, x, y, z = q_wxyz
+    w, x, y, z = float(w), float(x), float(y), float(z)
     isfinite = math.isfinite
     if not (isfinite(w) and isfinite(x) and isfinite(y) and isfinite(z)):
         q = [_finite("quaternion component", c) for c in q_wxyz]  # raises with the value
@@ -185,7 +186,11 @@ def motor_outputs(msg: Msg, n_motors: int = 4) -> list[float]:
     scaled 1000..2000 -> 0..1) or SERVO_OUTPUT_RAW (PWM us, ArduPilot's report)."""
     t = msg.get_type()
     if t == "ACTUATOR_OUTPUT_STATUS":
-        return [_motor_value(v) for v in msg.actuator[:n_motors]]
+        # _motor_value in line (every control step)
+        return [
+            pwm_to_unit(v) if v > 2.0 else 0.0 if v < 0.0 else 1.0 if v > 1.0 else float(v)
+            for v in msg.actuator[:n_motors]
+        ]
     if t == "SERVO_OUTPUT_RAW":
         raw = (msg.servo1_raw, msg.servo2_raw, msg.servo3_raw, msg.servo4_raw,
                msg.servo5_raw, msg.servo6_raw, msg.servo7_raw, msg.servo8_raw)  # fmt: skip
