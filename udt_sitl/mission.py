@@ -233,7 +233,7 @@ def plan_mission(s: Scenario) -> MissionPlan:
     )
 
 
-@dataclass
+@dataclass(slots=True)
 class Telemetry:
     """What the mission knows at one control step, internal frames (W = NWU, B = FLU)."""
 
@@ -251,7 +251,7 @@ class Telemetry:
     calibrated: bool = False
 
 
-@dataclass
+@dataclass(slots=True)
 class Setpoint:
     q_ned_frd: Vec
     thrust_n: float
@@ -625,7 +625,15 @@ class Mission:
                 self._abort(tel, "approach point not reached within 30 s")
         elif ph is Phase.APPROACH:
             thr = self.c.contact_threshold_n
-            self._over = self._over + 1 if tel.force_n > thr else 0
+            # No contact is possible before the tip has covered half the standoff at the
+            # approach speed (the segment never goes faster); the start of the approach itself
+            # (the vehicle tilting into the acceleration) gives the estimate a transient of up
+            # to ~0.4 N for 40-80 ms, which must not read as the touch.
+            early = (
+                self._elapsed(t) < 0.5e6 * self.m.approach_standoff_m / self.m.approach_speed_m_s
+            )
+            over = tel.force_n > thr and not early
+            self._over = self._over + 1 if over else 0
             if self._over >= CONTACT_SAMPLES:
                 self._z_contact = float(tel.pos_w[2])
                 self._p_contact = tel.pos_w.copy()
