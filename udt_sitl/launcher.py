@@ -130,6 +130,23 @@ def _entry(module: str) -> list[str]:
     return [sys.executable, "-c", f"import sys; from {module} import main; sys.exit(main())"]
 
 
+def cpu_plan(cpus: set[int] | None = None) -> dict[str, int]:
+    """Which CPU each program is pinned to in a lockstep run ({} when there is only one).
+
+    In the pipelined lockstep the plant and the autopilot compute at the same time, but a
+    socket wake-up is a "sync" wake-up: Linux puts the woken program on the waker's CPU, so
+    unpinned the two take turns on one CPU while the other idles (measured on 2 CPUs: 9-12x
+    unpinned, 13-14x pinned). The plant (the bigger share) gets a CPU of its own; the companion
+    shares the autopilot's, or has a third one if there is one.
+    """
+    if cpus is None:
+        cpus = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
+    c = sorted(cpus)
+    if len(c) < 2:
+        return {}
+    return {"plant": c[0], "autopilot": c[1], "companion": c[2] if len(c) > 2 else c[1]}
+
+
 @dataclass
 class Program:
     name: str
@@ -159,6 +176,7 @@ class Stack:
         offboard_via: Callable[[int], int] | None = None,
         extra_env: dict[str, str] | None = None,
         lockstep: str = "pipelined",
+        pin_cpus: bool = True,
     ) -> None:
         if autopilot not in ("sim", "px4", "ardupilot"):
             raise LaunchError(f"unsupported autopilot {autopilot!r}: sim, px4 or ardupilot")
@@ -177,6 +195,9 @@ class Stack:
             scenario = scenario.override({"autopilot.companion_pipeline": False})
             self.scenario = scenario
         self.echo = echo
+        # CPU pinning only for the simulated autopilot's lockstep (a real SITL binary runs
+        # threads of its own that must not be squeezed onto one CPU)
+        self.cpus = cpu_plan() if pin_cpus and autopilot == "sim" and not realtime else {}
         self.offboard_via = offboard_via
         self.env = {**os.environ, "PYTHONUNBUFFERED": "1", **(extra_env or {})}
         self.programs: dict[str, Program] = {}
@@ -227,6 +248,10 @@ class Stack:
             start_new_session=True,
         )
         self.programs[name] = prog
+        cpu = self.cpus.get(name)
+        if cpu is not None:
+            with contextlib.suppress(OSError):  # a restricted container: run unpinned
+                os.sched_setaffinity(prog.proc.pid, {cpu})
         threading.Thread(target=self._reader, args=(prog,), daemon=True).start()
         return prog
 
@@ -446,12 +471,20 @@ class Tail:
             data = f.read()
             self.pos = f.tell()
         data = self.partial + data
-        lines = data.split("\n")
-        self.partial = lines.pop()
-        out = []
-        for line in lines:
-            with contextlib.suppress(json.JSONDecodeError):
-                out.append(json.loads(line))
+        cut = data.rfind("\n") + 1
+        self.partial = data[cut:]
+        body = data[:cut].rstrip("\n")
+        if not body:
+            return []
+        # All complete lines as one JSON array: one C-level parse instead of one json.loads a
+        # line (the launcher parsed ~1500 records a sim second at ~40 us of CPU a tick).
+        try:
+            out: list[dict[str, Any]] = json.loads("[" + body.replace("\n", ",") + "]")
+        except json.JSONDecodeError:
+            out = []  # a torn or foreign line somewhere: line by line, dropping the bad ones
+            for line in body.split("\n"):
+                with contextlib.suppress(json.JSONDecodeError):
+                    out.append(json.loads(line))
         return out
 
 
@@ -479,6 +512,7 @@ def run(
     offboard_via: Callable[[int], int] | None = None,
     until: str = "mission",
     lockstep: str = "pipelined",
+    pin_cpus: bool = True,
 ) -> RunResult:
     """One whole run; refuses an infeasible pose before anything starts (ModelError)."""
     pose = desired_pose(scenario)  # raises before flight
@@ -506,6 +540,7 @@ def run(
         echo=echo,
         offboard_via=offboard_via,
         lockstep=lockstep,
+        pin_cpus=pin_cpus,
     )
     tails = {k: Tail(p) for k, p in stack.files.items()}
     records: list[dict[str, Any]] = []
@@ -585,6 +620,7 @@ def run(
     summary["rtf_running"] = summary["sim_time_s"] / running if running > 0 else float("nan")
     summary["returncodes"] = codes
     summary["lockstep"] = "realtime" if realtime else stack.lockstep
+    summary["cpus"] = stack.cpus
     summary["force_model_n"] = float(pose.force_n)
     (out / "summary.json").write_text(json.dumps(json_safe(summary), indent=2) + "\n")
     return RunResult(summary, codes, out, {n: p.lines for n, p in stack.programs.items()})
@@ -636,6 +672,11 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
         help="full lockstep with the simulated autopilot: pipelined (default; one sensor period "
         "of actuator latency and one companion period of setpoint latency, the three programs "
         "computing at once) or exact (PX4's timing: each answer applies to the next step)",
+    )
+    p.add_argument(
+        "--no-pin",
+        action="store_true",
+        help="do not pin the plant and the autopilot to CPUs of their own in lockstep",
     )
     p.add_argument("--no-record", action="store_true", help="no Rerun recording")
     p.add_argument(
@@ -698,6 +739,7 @@ def run_from_args(args: argparse.Namespace) -> int:
         spawn=args.spawn,
         record=not args.no_record,
         lockstep=getattr(args, "lockstep", "pipelined"),
+        pin_cpus=not getattr(args, "no_pin", False),
         echo=(lambda line: print(line, file=sys.stderr)) if args.verbose else None,
         progress=lambda line: print(f"udt-sitl: {line}", file=sys.stderr, flush=True),
     )

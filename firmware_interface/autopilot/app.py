@@ -66,6 +66,9 @@ _ALIGN_MIN_S = 2.0  # initial fast alignment before arming is allowed
 _FAILSAFE_TILT_RAD = math.radians(25.0)  # gentle braking in the failsafe modes (< 30 deg)
 _RECORD_US = 20_000  # 50 Hz records
 _RENDEZVOUS_S = 60.0  # wall: a companion process start-up (imports, observers) on a busy machine
+# wall: the companion listens (udpin) and cannot announce itself, so the offer is repeated; each
+# interval is start-up the run may lose after the companion is ready (two small datagrams each)
+_RENDEZVOUS_RESEND_S = 0.05
 _IGNORE_ROLL_RATE, _IGNORE_PITCH_RATE, _IGNORE_YAW_RATE = 1, 2, 4
 _USE_THRUST_BODY, _IGNORE_THRUST, _IGNORE_ATTITUDE = 32, 64, 128
 
@@ -588,22 +591,57 @@ class Autopilot:
 
         try:
             while True:
-                pipelined = self.companion_active and self.companion_pipeline
-                fds = gated if pipelined else all_fds
-                r, _, _ = select.select(fds, [], [], 1.0)
-                for fd in r:
-                    srv = by_fd.get(fd)
-                    if srv is not None:
-                        srv.service()
-                if sim.fileno() in r:
-                    for f in sim.read():
-                        if self.handle_frame(f):
-                            self._after_tick()
+                if self.companion_active and self.companion_pipeline:
+                    # The next HIL_SENSOR is usually there already (the plant runs a step ahead
+                    # in the pipelined lockstep): read first, select only when it is not. The
+                    # other links are looked at with each HIGHRES_IMU (_after_tick) as well.
+                    frames = sim.read()
+                    if not frames:
+                        r, _, _ = select.select(gated, [], [], 1.0)
+                        for fd in r:
+                            srv = by_fd.get(fd)
+                            if srv is not None:
+                                srv.service()
+                        frames = sim.read() if sim.fileno() in r else []
+                else:
+                    r, _, _ = select.select(all_fds, [], [], 1.0)
+                    for fd in r:
+                        srv = by_fd.get(fd)
+                        if srv is not None:
+                            srv.service()
+                    frames = sim.read() if sim.fileno() in r else []
+                if frames:
+                    self._process(frames)
         except SimClosedError as exc:
             print(f"udt-autopilot: {exc}; exiting", file=self.out, flush=True)
         finally:
             self.close()
         return 0
+
+    def _process(self, frames: list[Frame]) -> None:
+        """The frames of one read, tick by tick: a HIL_SENSOR, then the ARM_JOINT of its plant
+        packet (relayed in the tick's telemetry datagram rather than waking the companion with
+        one of its own a tick later), the telemetry, then the packet's other frames (HIL_GPS,
+        truth) as before: they are fused at the next tick."""
+        n = len(frames)
+        i = 0
+        while i < n:
+            f = frames[i]
+            i += 1
+            if not self.handle_frame(f):
+                continue
+            j = i
+            while j < n and frames[j].msgid != _MSG_HIL_SENSOR:
+                j += 1
+            rest = frames[i:j]
+            for g in rest:
+                if g.msgid == _MSG_NAMED_VALUE_FLOAT:
+                    self.handle_frame(g)
+            self._after_tick()
+            for g in rest:
+                if g.msgid != _MSG_NAMED_VALUE_FLOAT:
+                    self.handle_frame(g)
+            i = j
 
     def _after_tick(self) -> None:
         imu_sent = False
@@ -623,6 +661,8 @@ class Autopilot:
         if imu_sent and self.lockstep_companion and self.companion_active:
             if self.companion_pipeline:
                 self._await_ms = self.t_ms  # waited for at the next HIGHRES_IMU tick
+                for srv in self.servers[1:]:
+                    srv.service()  # the GCS (the main loop may not select for a while)
             else:
                 self._wait_companion(self.t_ms)
 
@@ -633,7 +673,7 @@ class Autopilot:
         finishes starting later; if the sim ran on before the companion joined, the run would
         depend on process start-up times. So (with --lockstep-companion) the autopilot first
         sends HEARTBEAT and a HIGHRES_IMU stamped 0 (the vehicle at rest on the ground, as the
-        plant starts it) every 0.5 s of wall clock until the companion answers with its first
+        plant starts it) every 50 ms of wall clock until the companion answers with its first
         SET_ATTITUDE_TARGET, then connects. Returns False when no companion came.
         """
         srv = self.servers[0]
@@ -659,8 +699,8 @@ class Autopilot:
                 return False
             if now >= next_send:
                 srv.link.send_many([srv.heartbeat(), imu0])
-                next_send = now + 0.5
-            srv.service(min(0.1, deadline - now))
+                next_send = now + _RENDEZVOUS_RESEND_S
+            srv.service(min(_RENDEZVOUS_RESEND_S, deadline - now))
         self.companion_active = True
         # Counted from here on (sim time 0): the rendezvous re-sends depend on the wall clock,
         # the records should not.
