@@ -4,7 +4,12 @@ Feeds synthetic HIL_SENSOR / HIL_GPS / HIL_STATE_QUATERNION bytes (recorded in a
 ``firmware_interface.autopilot.synthetic.SyntheticPlant`` flying a hover, so the plant's cost is
 not measured) through the autopilot in-process: frame parsing, estimator, commander,
 controllers, mixer, HIL_ACTUATOR_CONTROLS packing and the offboard telemetry streams sent over
-a real loopback UDP link at PX4's default rates. Reports microseconds per tick.
+real loopback UDP links, as the full-lockstep stack runs them: the truth at the rate the
+autopilot asks the plant for (``sim_side.HIL_STATE_INTERVAL_US``), the onboard link with the
+streams the companion asks for (``udt_sitl.offboard``: ATTITUDE_QUATERNION, LOCAL_POSITION_NED,
+ACTUATOR_OUTPUT_STATUS, HIGHRES_IMU at its control rate, ATTITUDE, GLOBAL_POSITION_INT,
+ATTITUDE_TARGET, ODOMETRY off) and a GCS link at PX4's lighter rates, as the launcher attaches
+one. Reports CPU microseconds (process time, less disturbed by other load) per tick.
 
     .venv/bin/python tools/bench_autopilot.py [--seconds 20] [--profile]
 """
@@ -20,11 +25,30 @@ from pymavlink.dialects.v20 import common as mav
 from firmware_interface import frames
 from firmware_interface.autopilot import commander as cmdr
 from firmware_interface.autopilot.app import Autopilot
-from firmware_interface.autopilot.sim_side import SimConnection, pack_actuator_controls
+from firmware_interface.autopilot.offboard_api import (
+    M_ACTUATOR_OUTPUT_STATUS,
+    M_ATTITUDE_QUATERNION,
+    M_HIGHRES_IMU,
+    M_LOCAL_POSITION_NED,
+)
+from firmware_interface.autopilot.sim_side import (
+    HIL_STATE_INTERVAL_US,
+    MSG_HIL_STATE_QUATERNION,
+    SimConnection,
+    pack_actuator_controls,
+)
 from firmware_interface.autopilot.synthetic import SyntheticPlant
 from firmware_interface.link import Link
 from firmware_interface.px4_sim import FrameParser, MavlinkPacker
 from firmware_interface.scenario import load_case
+
+_UNUSED_STREAMS = (30, 33, 83, 331)  # udt_sitl.offboard.UNUSED_STREAMS: switched off
+_COMPANION_STREAMS = (
+    M_ATTITUDE_QUATERNION,
+    M_LOCAL_POSITION_NED,
+    M_ACTUATOR_OUTPUT_STATUS,
+    M_HIGHRES_IMU,
+)
 
 
 class _NullSim:
@@ -50,6 +74,8 @@ def record_flight(seconds: float) -> tuple[list[list[bytes]], Autopilot]:
     sp = mav.MAVLink_set_attitude_target_message(0, 1, 1, 7, list(q), 0, 0, 0, hover)
     for k in range(round(seconds * 250)):
         data = pl.frames()
+        if pl.t_us % HIL_STATE_INTERVAL_US:  # the plant sends truth at the rate asked for
+            data = [d for d in data if d[7] != MSG_HIL_STATE_QUATERNION]
         ticks.append(data)
         for f in fp.feed(b"".join(data)):
             ap.handle_frame(f)
@@ -69,6 +95,16 @@ def bench(ticks: list[list[bytes]], profile: bool) -> None:
     sink = Link("udpin:127.0.0.1:0")
     ap = Autopilot(sc)
     srv = ap.attach(Link(f"udpout:127.0.0.1:{sink.local_address[1]}", name="offboard"), "offboard")
+    gcs_sink = Link("udpin:127.0.0.1:0")
+    gcs = ap.attach(
+        Link(f"udpout:127.0.0.1:{gcs_sink.local_address[1]}", name="gcs"), "gcs", gcs=True
+    )
+    # The companion's stream requests (udt_sitl.offboard._request_streams) at sim time 0.
+    iv = round(1e6 / sc.companion.control_rate_hz)
+    for m in _UNUSED_STREAMS:
+        srv.streams.set_interval(m, -1, 0)
+    for m in _COMPANION_STREAMS:
+        srv.streams.set_interval(m, iv, 0)
     ap.sim = _NullSim()  # type: ignore[assignment]
     split = SimConnection("tcp:127.0.0.1:1")._split  # the sim side's frame path, no socket
     hover = ap.pos_ctl.hover_u
@@ -81,7 +117,7 @@ def bench(ticks: list[list[bytes]], profile: bool) -> None:
         prof = Profiler(interval=0.0002)
         prof.start()
     t_sink = 0.0
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for k, blob in enumerate(blobs):
         for f in split(blob):
             if ap.handle_frame(f):
@@ -94,18 +130,21 @@ def bench(ticks: list[list[bytes]], profile: bool) -> None:
             ap.cmd_set_mode(cmdr.OFFBOARD)
         if k % 50 == 0:
             srv.service()
-            t1 = time.perf_counter()
-            sink.poll(0.0)  # the receiver's cost is not the autopilot's
-            t_sink += time.perf_counter() - t1
-    dt = time.perf_counter() - t0 - t_sink
+            gcs.service()
+            t1 = time.process_time()
+            sink.poll(0.0)  # the receivers' cost is not the autopilot's
+            gcs_sink.poll(0.0)
+            t_sink += time.process_time() - t1
+    dt = time.process_time() - t0 - t_sink
     if prof is not None:
         prof.stop()
         print(prof.output_text(unicode=False, color=False, show_all=False))
     n = len(blobs)
     print(
-        f"autopilot: {n} ticks in {dt:.3f} s wall = {dt / n * 1e6:.1f} us/tick "
+        f"autopilot: {n} ticks in {dt:.3f} s CPU = {dt / n * 1e6:.1f} us/tick "
         f"({n * 0.004 / dt:.0f}x real time for the autopilot alone); "
-        f"{srv.link.counters.sent} telemetry messages sent, armed={ap.commander.armed}, "
+        f"{srv.link.counters.sent} + {gcs.link.counters.sent} telemetry messages sent "
+        f"(onboard + gcs), armed={ap.commander.armed}, "
         f"mode={ap.commander.mode.name}"
     )
 
