@@ -585,15 +585,73 @@ class _Serial(_Transport):
 
 
 _MAVLINK_MAP: dict[int, type[MAVLinkMessage]] = mavlink2.mavlink_map
+# build(t, hd, crc, msgbuf, signed, link_id) -> message, with t the unpacked payload and hd
+# the MAVLink 2 header as _HDR_V2 unpacks it (stx, len, incompat, compat, seq, sys, comp, id).
+_Builder = Callable[[tuple[Any, ...], tuple[int, ...], int, bytes, bool, Any], MAVLinkMessage]
+
+
+class _WireHeader:
+    """`_header` of a decoded message, built on first access from the raw header tuple.
+
+    A non-data descriptor: the first access stores the MAVLink_header in the instance dict,
+    which then shadows the descriptor (later reads are plain attribute reads, assignments work
+    as on any pymavlink message). Most received messages never have their header read (the
+    handlers read payload fields), so the header object is not built for them at all."""
+
+    __slots__ = ("msgid",)
+
+    def __init__(self, msgid: int) -> None:
+        self.msgid = msgid
+
+    def __get__(self, m: Any, owner: type | None = None) -> Any:
+        if m is None:
+            return self
+        d = m.__dict__
+        hd = d.pop("_wire")
+        # compat_flags stays 0 and the id comes from the class, as pymavlink's own decode does.
+        h = d["_header"] = mavlink2.MAVLink_header(self.msgid, hd[2], 0, hd[1], hd[4], hd[5], hd[6])
+        return h
+
+
+def _received_class(cls: type[MAVLinkMessage]) -> type[MAVLinkMessage]:
+    """A subclass of cls whose only difference is the lazily built `_header` (_WireHeader):
+    isinstance, methods, equality and every attribute are pymavlink's."""
+    sub = type(cls.__name__, (cls,), {"_header": _WireHeader(int(cls.id))})
+    sub.__module__ = cls.__module__
+    sub.__qualname__ = cls.__qualname__
+    return sub
 
 
 class _DecodePlan:
-    __slots__ = ("build", "cls", "crc_extra", "fields", "simple", "size", "unpack", "zeros")
+    """How one message id is decoded: CRC extra, payload size, unpacker and a builder.
+
+    `build(t, hd, crc, msgbuf, signed, link_id)` returns the message object for the unpacked
+    payload tuple t, with the wire header hd. It is generated per class and fills the instance
+    dictionary in one dict display instead of running pymavlink's constructor chain (message
+    __init__, base __init__, header __init__, then the wire fields one by one): the companion
+    decodes five telemetry messages per control step. The object is an instance of a subclass
+    of the pymavlink class (`_received_class`) that builds `_header` on first access; after
+    that its attributes are the constructor's, one for one. `_fast_builder` checks exactly that
+    on probe payloads when the plan is made and falls back to the constructor for any class
+    where it does not hold (tests/unit/test_link_codec.py checks every class of the dialect)."""
+
+    __slots__ = (
+        "build",
+        "cls",
+        "crc_extra",
+        "fields",
+        "simple",
+        "size",
+        "unpack",
+        "unpack_from",
+        "zeros",
+    )
 
     def __init__(self, cls: type[MAVLinkMessage]) -> None:
         self.cls = cls
         self.crc_extra = bytes([cls.crc_extra])
         self.unpack = cls.unpacker.unpack
+        self.unpack_from = cls.unpacker.unpack_from
         self.size = cls.unpacker.size
         self.zeros = bytes(self.size)
         lengths = list(cls.lengths)
@@ -613,24 +671,103 @@ class _DecodePlan:
         self.simple = orders == list(range(len(orders))) and all(
             length == 1 and not is_str for _, length, is_str in spec
         )
-        self.build = self._builder()
+        slow = self._ctor_builder()
+        self.build = self._fast_builder(slow) or slow
 
-    def _builder(self) -> Callable[[tuple[Any, ...]], MAVLinkMessage]:
-        """cls(...) from the unpacked tuple t, as one generated expression: the reordering,
-        array slicing and string stripping pymavlink's decode does in a loop per message."""
-        if self.simple:
-            cls = self.cls
-            return lambda t: cls(*t)
+    def _args(self) -> list[str]:
+        """Constructor arguments (fieldnames order) as expressions of the unpacked tuple t."""
         args = []
         for tip, length, is_str in self.fields:
             if length == 1:
                 args.append(f"t[{tip}].rstrip(b'\\x00')" if is_str else f"t[{tip}]")
             else:
                 args.append(f"list(t[{tip}:{tip + length}])")
+        return args
+
+    def _ctor_builder(self) -> _Builder:
+        """The always-correct builder: pymavlink's constructor, then the wire fields."""
         namespace: dict[str, Any] = {"cls": self.cls}
-        # Source built only from integers and the fixed text above (no external input).
-        exec(f"def build(t):\n    return cls({', '.join(args)})\n", namespace)
-        return namespace["build"]
+        # Source built only from integers and the fixed text here (no external input).
+        exec(
+            "def build(t, hd, crc, msgbuf, signed, link_id):\n"
+            f"    m = cls({', '.join(self._args())})\n"
+            "    h = m._header\n"
+            "    h.incompat_flags = hd[2]\n"
+            "    h.mlen = hd[1]\n"
+            "    h.seq = hd[4]\n"
+            "    h.srcSystem = hd[5]\n"
+            "    h.srcComponent = hd[6]\n"
+            "    m._crc = crc\n"
+            "    if signed:\n"
+            "        m._signed = True\n"
+            "        m._link_id = link_id\n"
+            "    m._msgbuf = msgbuf\n"
+            "    return m\n",
+            namespace,
+        )
+        build: _Builder = namespace["build"]
+        return build
+
+    def _fast_builder(self, slow: _Builder) -> _Builder | None:
+        cls = self.cls
+        # The constructor's attributes: the base class's, then the class's (fieldnames,
+        # instance field / offset), then one per field; strings keep their raw bytes in
+        # _<name>_raw and a NUL-cut ASCII str in <name>, as pymavlink's __init__ does.
+        items = [
+            "'_wire': hd",
+            "'_payload': None",
+            "'_msgbuf': msgbuf",
+            "'_crc': crc",
+            "'_fieldnames': fieldnames",
+            "'_type': msgname",
+            "'_signed': signed",
+            "'_link_id': link_id",
+            "'_instances': None",
+            "'_instance_field': instance_field",
+            "'_instance_offset': instance_offset",
+        ]
+        for k, (name, arg, (_, length, is_str)) in enumerate(
+            zip(cls.fieldnames, self._args(), self.fields, strict=True)
+        ):
+            if not name.isidentifier():  # pragma: no cover - generated names always are
+                return None
+            if is_str and length == 1:
+                items.append(f"'_{name}_raw': (s{k} := {arg})")
+                items.append(f"'{name}': s{k}.split(b'\\x00', 1)[0].decode('ascii', 'replace')")
+            else:
+                items.append(f"'{name}': {arg}")
+        namespace: dict[str, Any] = {
+            "new": object.__new__,
+            "cls": _received_class(cls),
+            "msgname": cls.msgname,
+            "fieldnames": cls.fieldnames,
+            "instance_field": cls.instance_field,
+            "instance_offset": cls.instance_offset,
+        }
+        # Source built only from the generated class's field names (checked identifiers) and
+        # integers: no external input.
+        exec(
+            "def build(t, hd, crc, msgbuf, signed, link_id):\n"
+            "    m = new(cls)\n"
+            f"    m.__dict__ = {{{', '.join(items)}}}\n"
+            "    return m\n",
+            namespace,
+        )
+        fast: _Builder = namespace["build"]
+        # Probe payloads: all 0x41 ('A' strings, finite floats) and all zero (empty strings).
+        for fill in (b"\x41", b"\x00"):
+            t = self.unpack(fill * self.size)
+            for signed, link_id in ((False, None), (True, 7)):
+                hd = (_STX_V2, 20, int(signed), 0, 3, 1, 2, 0, 0)
+                try:
+                    a = fast(t, hd, 0x1234, b"probe", signed, link_id)
+                    b = slow(t, hd, 0x1234, b"probe", signed, link_id)
+                    same_header = vars(a._header) == vars(b._header)
+                except Exception:
+                    return None
+                if not same_header or vars(a) != {**vars(b), "_header": a._header}:
+                    return None
+        return fast
 
 
 class _PackPlan:
@@ -954,7 +1091,11 @@ class Link:
         final: the buffer is a whole datagram, so an incomplete frame at its end is malformed
         (otherwise it is kept for the next chunk of the stream). After a failed frame the scan
         resumes one byte after its start marker, so a corrupted length byte cannot swallow the
-        frames that follow; failures that start inside a failed frame are not counted again."""
+        frames that follow; failures that start inside a failed frame are not counted again.
+
+        Hot (the companion decodes five messages per control step, the autopilot every command):
+        one header unpack, the payload unpacked in place when it is not truncated, and the
+        message built by its plan's generated builder."""
         c = self.counters
         n = len(buf)
         i = 0
@@ -969,7 +1110,8 @@ class Link:
             b0 = buf[i]
             if b0 == _STX_V2 and n - i >= _HEADER_V2:
                 # The common case first: one unpack_from for the whole MAVLink 2 header.
-                _, mlen, iflags, _, seq, sysid, compid, id_lo, id_hi = unpack_v2(buf, i)
+                hd = unpack_v2(buf, i)
+                _, mlen, iflags, _, seq, sysid, compid, id_lo, id_hi = hd
                 if iflags & ~_IFLAG_SIGNED:
                     if i >= quiet:
                         c.malformed += 1
@@ -986,6 +1128,7 @@ class Link:
                 compid = buf[i + 4]
                 msgid = buf[i + 5]
                 iflags = 0
+                hd = (_STX_V1, mlen, 0, 0, seq, sysid, compid, msgid, 0)
                 hlen = _HEADER_V1
                 total = 8 + mlen
             elif b0 != _STX_V2 and b0 != _STX_V1:
@@ -1026,9 +1169,12 @@ class Link:
                 continue
             # A frame with a valid CRC: from here on it is consumed whole.
             signed_ok = False
+            link_id = None
             if key is not None:
                 if iflags:
                     signed_ok = self._check_signature(buf, i, total, crc_pos, sysid, compid)
+                    if signed_ok:
+                        link_id = buf[crc_pos + 2]
                 if not signed_ok and not self._allow_unsigned(self.mav, msgid):
                     if iflags:
                         c.bad_signature += 1
@@ -1037,31 +1183,19 @@ class Link:
                     i += total
                     quiet = i
                     continue
-            payload = buf[i + hlen : crc_pos]
-            size = plan.size
-            if mlen < size:  # MAVLink 2 trailing-zero truncation (and v1 frames w/o extensions)
-                payload += plan.zeros[mlen:]
-            elif mlen > size:
-                payload = payload[:size]
             try:
-                m = plan.build(plan.unpack(payload))
+                if mlen < plan.size:  # MAVLink 2 trailing-zero truncation (v1: no extensions)
+                    t = plan.unpack(buf[i + hlen : crc_pos] + plan.zeros[mlen:])
+                else:  # whole (or longer than this dialect knows): unpack in place, no copy
+                    t = plan.unpack_from(buf, i + hlen)
+                m = plan.build(
+                    t, hd, crc, buf if total == n else buf[i : i + total], signed_ok, link_id
+                )
             except Exception:  # a payload the generated class refuses: count, never raise
                 c.malformed += 1
                 i += total
                 quiet = i
                 continue
-            # The constructor made a header with only msgId; fill in the wire fields.
-            h = m._header
-            h.incompat_flags = iflags
-            h.mlen = mlen
-            h.seq = seq
-            h.srcSystem = sysid
-            h.srcComponent = compid
-            m._crc = crc
-            if signed_ok:
-                m._signed = True
-                m._link_id = buf[crc_pos + 2]
-            m._msgbuf = buf if total == n else buf[i : i + total]
             out.append(m)
             n_ok += 1
             # Sequence gaps per sender = frames lost on the way (as mavutil counts mav_loss).

@@ -16,6 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from firmware_interface import link as link_mod
 from firmware_interface.link import Link, LinkError, mavlink2
 from firmware_interface.signing import SigningConfig
 
@@ -128,7 +129,8 @@ def test_decode_agrees_with_pymavlink_for_every_message(signed: bool) -> None:
             (want,) = ref.parse_buffer(frame)
             assert want.get_type() == cls.msgname, want
             (got,) = rx.feed(frame)
-            assert type(got) is cls
+            # A subclass whose only difference is the lazily built _header (link._WireHeader).
+            assert isinstance(got, cls) and type(got).__name__ == cls.__name__
             assert _fields(got) == _fields(want), cls.msgname
             assert got.get_srcSystem() == 9 and got.get_srcComponent() == 8
             assert got.get_seq() == want.get_seq()
@@ -139,6 +141,63 @@ def test_decode_agrees_with_pymavlink_for_every_message(signed: bool) -> None:
     finally:
         tx.close()
         rx.close()
+
+
+@pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "signed"])
+def test_fast_builder_makes_the_constructor_object_for_every_message(signed: bool) -> None:
+    """The generated builder fills the instance dict in one go; after `_header` is first read
+    (it is built lazily) every attribute equals the one pymavlink's constructor path makes."""
+    rng = np.random.default_rng(6)
+    cfg = SigningConfig(KEY, link_id=5) if signed else None
+    tx = Link("udpout:127.0.0.1:9", source_system=9, source_component=8, signing=cfg)
+    rx = Link("udpout:127.0.0.1:9", signing=cfg)
+    try:
+        for cls in ALL_CLASSES:
+            plan = link_mod._decode_plan(cls.id)
+            assert plan is not None
+            # Every class of the dialect gets the fast builder (no constructor fallback).
+            assert "new" in plan.build.__code__.co_names, cls.msgname
+            msg = cls(*_random_args(cls, rng))
+            frame = tx.encode(msg)
+            (got,) = rx.feed(frame)
+            hd = link_mod._HDR_V2.unpack_from(frame, 0)
+            mlen = frame[1]
+            t = plan.unpack((frame[10 : 10 + mlen] + plan.zeros)[: plan.size])
+            link_id = frame[12 + mlen] if signed else None
+            want = plan._ctor_builder()(t, hd, got._crc, frame, signed, link_id)
+            assert "_wire" in vars(got)  # the header is not built before it is read
+            assert vars(got._header) == vars(want._header), cls.msgname
+            assert "_wire" not in vars(got)
+            assert vars(got).keys() == vars(want).keys(), cls.msgname
+            for k, v in vars(want).items():
+                if k != "_header":
+                    assert vars(got)[k] == v or (v != v and vars(got)[k] != vars(got)[k]), k
+            assert got == want and want == got
+            got._header = mavlink2.MAVLink_header(cls.id)  # plain attribute once built
+            assert got.get_srcSystem() == 0
+    finally:
+        tx.close()
+        rx.close()
+
+
+def test_fast_builder_falls_back_to_the_constructor_when_it_differs(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A class whose constructor does something the generated dict does not (here: an extra
+    attribute) is decoded through the constructor, so a pymavlink upgrade cannot silently
+    change the objects handed to the handlers."""
+    base = mavlink2.MAVLink_named_value_float_message
+
+    class Odd(base):  # type: ignore[misc, valid-type]
+        def __init__(self, *args: Any) -> None:
+            super().__init__(*args)
+            self.extra = 1
+
+    plan = link_mod._DecodePlan(Odd)
+    assert "new" not in plan.build.__code__.co_names
+    t = plan.unpack(struct.pack("<If10s", 7, 0.5, b"ARM_JOINT"))
+    m = plan.build(t, (0xFD, 18, 0, 0, 3, 1, 2, 251, 0), 0x1234, b"x", False, None)
+    assert type(m) is Odd and m.extra == 1 and m.name == "ARM_JOINT" and m.get_seq() == 3
 
 
 @pytest.fixture
