@@ -3,14 +3,18 @@
 and the plant alone, measured in the same invocation (issue 6, "Speed").
 
     .venv/bin/python tools/bench_stack.py [--case 3] [--duration S] [--no-record] [--json]
+                                          [--lockstep pipelined|exact] [--no-pin]
 
 Reported:
-- stack_rtf: sim time / wall time of the whole three-process run;
+- stack_rtf: sim time / wall time of the whole three-process run, start to end, and once sim
+  time runs (rtf_running: after the programs' start-up, imports and the rendezvous);
 - plant_alone_rtf: the same plant stepping in this process with no peer (hover commands, sensors
   and HIL_SENSOR encoding included), over as many ticks as the run had;
 - cpu_s per program (psutil, sampled while each runs) and each program's own RTF
   (sim time / its CPU seconds): where the time goes;
-- ratio = stack_rtf / plant_alone_rtf.
+- cpu per 4 ms tick of each program (and of the launcher, which tails the record files) while
+  sim time runs, with its kernel share;
+- ratio = stack_rtf / plant_alone_rtf, start to end and running.
 """
 
 from __future__ import annotations
@@ -48,7 +52,14 @@ def plant_alone(case: int, ticks: int) -> dict[str, Any]:
     return {"ticks": ticks, "wall_s": wall, "rtf": sim_s / wall, "us_per_tick": 1e6 * wall / ticks}
 
 
-def stack(case: int, duration: float | None, record: bool, out: Path) -> dict[str, Any]:
+def stack(
+    case: int,
+    duration: float | None,
+    record: bool,
+    out: Path,
+    lockstep: str = "pipelined",
+    pin_cpus: bool = True,
+) -> dict[str, Any]:
     import psutil
 
     from udt_sitl.launcher import Stack, apply_overrides, run
@@ -84,7 +95,7 @@ def stack(case: int, duration: float | None, record: bool, out: Path) -> dict[st
         samples.append((now, dict(cpu)))
 
     t0 = time.monotonic()
-    res = run(s, out, record=record, during=sample)
+    res = run(s, out, record=record, during=sample, lockstep=lockstep, pin_cpus=pin_cpus)
     sm = res.summary
     sim_s = sm["sim_time_s"]
     # CPU while sim time ran: from the last look before start-up ended to the last look
@@ -117,25 +128,23 @@ def main() -> int:
     p.add_argument("--no-record", action="store_true")
     p.add_argument("--out", default="runs/bench")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--lockstep", choices=("pipelined", "exact"), default="pipelined")
+    p.add_argument("--no-pin", action="store_true", help="programs not pinned to CPUs")
     a = p.parse_args()
-    st = stack(
-        a.case,
-        a.duration,
-        not a.no_record,
-        Path(a.out),
-    )
+    st = stack(a.case, a.duration, not a.no_record, Path(a.out), a.lockstep, not a.no_pin)
     pl = plant_alone(a.case, max(st["ticks"], 2500))
     result = {
         "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0]},
         "stack": st,
         "plant_alone": pl,
         "ratio_stack_over_plant": st["rtf"] / pl["rtf"],
+        "ratio_running_over_plant": st["rtf_running"] / pl["rtf"],
     }
     if a.json:
         print(json.dumps(result, indent=2))
     else:
         print(
-            f"whole stack, case {a.case}, full lockstep: {st['rtf']:.1f}x real time ({st['sim_time_s']:.1f} s sim in {st['wall_time_s']:.1f} s wall, mission_ok={st['mission_ok']})"
+            f"whole stack, case {a.case}, full lockstep ({a.lockstep}): {st['rtf']:.1f}x real time ({st['sim_time_s']:.1f} s sim in {st['wall_time_s']:.1f} s wall, mission_ok={st['mission_ok']})"
         )
         print(
             f"  running (after {st['wall_startup_s']:.1f} s of start-up): {st['rtf_running']:.1f}x real time"
@@ -151,7 +160,10 @@ def main() -> int:
         print(
             f"plant alone (in process):         {pl['rtf']:.1f}x real time ({pl['us_per_tick']:.0f} us per 4 ms tick)"
         )
-        print(f"ratio stack / plant alone:        {result['ratio_stack_over_plant']:.2f}")
+        print(
+            f"ratio stack / plant alone:        {result['ratio_stack_over_plant']:.2f} "
+            f"(running: {result['ratio_running_over_plant']:.2f})"
+        )
     return 0
 
 

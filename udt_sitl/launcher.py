@@ -527,10 +527,6 @@ def run(
     out.mkdir(parents=True, exist_ok=True)
     rrd = out / "recording.rrd"
     recorder = None
-    if record:
-        from udt_sitl.recorder import Recorder
-
-        recorder = Recorder(rrd, scenario, spawn=spawn)
     stack = Stack(
         scenario,
         out,
@@ -583,6 +579,11 @@ def run(
 
     try:
         stack.start()
+        if record:
+            # after the start: importing Rerun (~0.3 s) overlaps the programs' own start-up
+            from udt_sitl.recorder import Recorder
+
+            recorder = Recorder(rrd, scenario, spawn=spawn)
         limit = (
             wall_timeout_s
             if wall_timeout_s is not None

@@ -68,11 +68,18 @@ def test_other_feasible_poses(
     check_interaction(run(s, tmp_path / "run").summary)
 
 
-def test_same_seed_same_run(tmp_path: Path) -> None:
+@pytest.mark.parametrize("lockstep", ["pipelined", "exact"])
+def test_same_seed_same_run(tmp_path: Path, lockstep: str) -> None:
+    # Both lockstep timings (docs/INTERFACES.md) are deterministic; the pinned and the unpinned
+    # runs (CPU placement changes only the timing) must give the same run too.
     s = apply_overrides(load_case(4), seed=11)
-    a = run(s, tmp_path / "a", record=False).summary
-    b = run(s, tmp_path / "b", record=False).summary
-    skip = {"wall_time_s", "rtf", "rtf_running", "wall_startup_s", "recording", "returncodes"}
+    a = run(s, tmp_path / "a", record=False, lockstep=lockstep).summary
+    b = run(s, tmp_path / "b", record=False, lockstep=lockstep, pin_cpus=False).summary
+    assert a["lockstep"] == b["lockstep"] == lockstep
+    skip = {
+        *("wall_time_s", "rtf", "rtf_running", "wall_startup_s", "recording", "returncodes"),
+        "cpus",
+    }
     # Compared in their JSON form: NaN (a quantity a run did not reach) equals itself there.
     same_a = json.dumps(json_safe({k: v for k, v in a.items() if k not in skip}), sort_keys=True)
     same_b = json.dumps(json_safe({k: v for k, v in b.items() if k not in skip}), sort_keys=True)
