@@ -167,6 +167,13 @@ _BY_NAME: dict[str, _Layout] = {lay.name: lay for lay in _LAYOUTS.values()}
 #: message ids by name, for handler tables.
 MSG_ID: dict[str, int] = {name: lay.msgid for name, lay in _BY_NAME.items()}
 
+#: FrameParser's fast path per message id: (msgid, CRC-extra byte, full payload length, zeros
+#: of that length for MAVLink 2 trailing-zero padding).
+_FAST_IN: dict[int, tuple[int, bytes, int, bytes]] = {
+    lay.msgid: (lay.msgid, bytes((lay.crc_extra,)), lay.length, bytes(lay.length))
+    for lay in _LAYOUTS.values()
+}
+
 _L_SENSOR = _BY_NAME["HIL_SENSOR"]
 _L_GPS = _BY_NAME["HIL_GPS"]
 _L_STATE_Q = _BY_NAME["HIL_STATE_QUATERNION"]
@@ -191,23 +198,21 @@ class MavlinkPacker:
 
         Hot (every plant tick, both ends): rstrip in C instead of a byte loop, the header
         packed without the magic byte, the CRC-extra byte cached per message id."""
-        plen = len(payload.rstrip(b"\x00")) or 1
-        if plen < len(payload):
-            payload = payload[:plen]
+        if not payload[-1]:  # else nothing to truncate (HIL_ACTUATOR_CONTROLS: mode is last)
+            payload = payload.rstrip(b"\x00") or b"\x00"  # at least one byte stays
         msgid = layout.msgid
         seq = self.seq
         self.seq = (seq + 1) & 0xFF
         body = (
             _HDR_V2_NO_MAGIC.pack(
-                plen, 0, 0, seq, self.sysid, self.compid, msgid & 0xFFFF, msgid >> 16
+                len(payload), 0, 0, seq, self.sysid, self.compid, msgid & 0xFFFF, msgid >> 16
             )
             + payload
         )
         extra = _CRC_EXTRA_BYTES.get(msgid)
         if extra is None:
             extra = _CRC_EXTRA_BYTES[msgid] = bytes((layout.crc_extra,))
-        crc = _crc(extra, _crc(body, 0xFFFF))
-        return b"\xfd" + body + crc.to_bytes(2, "little")
+        return b"\xfd" + body + _crc(extra, _crc(body, 0xFFFF)).to_bytes(2, "little")
 
     def pack(self, name: str, **fields: Any) -> bytes:
         """Any message by its MAVLink name; missing fields are zero, arrays given as sequences."""
@@ -437,10 +442,38 @@ class FrameParser:
             buf += data
         else:
             buf = data
+        copy = type(buf) is not bytes  # slices of the bytearray buffer: make them bytes
         out: list[Frame] = []
         i = 0
         n = len(buf)
+        fast = _FAST_IN
+        crc16 = _crc
+        new = tuple.__new__
+        n_fast = 0
         while i < n:
+            # Fast path, every frame of a healthy link: a whole unsigned MAVLink 2 frame of a
+            # common-dialect message with a good CRC. Anything else goes to the general path
+            # below, which decides about it exactly as if there were no fast path.
+            if buf[i] == _MAGIC_V2 and n - i >= 12 and not buf[i + 2] & _SIGNED:
+                plen = buf[i + 1]
+                end = i + 10 + plen
+                if end + 2 <= n:
+                    info = fast.get(buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16))
+                    if info is not None and crc16(info[1], crc16(buf[i + 1 : end], 0xFFFF)) == (
+                        buf[end] | (buf[end + 1] << 8)
+                    ):
+                        msgid, _, full, zeros = info
+                        payload = buf[i + 10 : end]
+                        if copy:
+                            payload = bytes(payload)
+                        if plen < full:
+                            payload += zeros[plen:]
+                        elif plen > full:
+                            payload = payload[:full]
+                        out.append(new(Frame, (msgid, buf[i + 5], buf[i + 6], payload)))
+                        n_fast += 1
+                        i = end + 2
+                        continue
             status, frame, total = _try_frame(buf, i)
             if status == _OK:
                 assert frame is not None
@@ -468,6 +501,7 @@ class FrameParser:
                 # no trustworthy length: resynchronise on the next byte
                 self.garbage_bytes += 1
                 i += 1
+        self.frames += n_fast
         if buf is self._buf:
             del buf[:i]
         elif i < n:
@@ -584,11 +618,13 @@ class ActuatorControls(NamedTuple):
 
 
 _ACT_UNPACK = _L_ACT.struct.unpack
+_new_tuple = tuple.__new__
 
 
 def decode_hil_actuator_controls(payload: bytes) -> ActuatorControls:
     v = _ACT_UNPACK(payload)
-    return ActuatorControls(v[0], v[2:18], v[18], v[1])
+    # tuple.__new__ directly: the named tuple's generated __new__ is a Python-level call.
+    return _new_tuple(ActuatorControls, (v[0], v[2:18], v[18], v[1]))
 
 
 class HilSensor(NamedTuple):
@@ -609,4 +645,6 @@ _SENSOR_UNPACK = _L_SENSOR.struct.unpack
 
 def decode_hil_sensor(payload: bytes) -> HilSensor:
     v = _SENSOR_UNPACK(payload)
-    return HilSensor(v[0], v[1:4], v[4:7], v[7:10], v[10], v[11], v[12], v[13], v[14], v[15])
+    return _new_tuple(
+        HilSensor, (v[0], v[1:4], v[4:7], v[7:10], v[10], v[11], v[12], v[13], v[14], v[15])
+    )

@@ -71,14 +71,25 @@ def test_hil_sensor_bytes_identical_to_pymavlink(
     p = MavlinkPacker(1, 200)
     p.seq = seq
     ours = p.hil_sensor(
-        t, tuple(v[0:3]), tuple(v[3:6]), tuple(v[6:9]), v[9], v[10], v[11], v[12], fields, 0
+        t,
+        (v[0], v[1], v[2]),
+        (v[3], v[4], v[5]),
+        (v[6], v[7], v[8]),
+        v[9],
+        v[10],
+        v[11],
+        v[12],
+        fields,
+        0,
     )
     ref = _pm(seq).hil_sensor_encode(t, *v, fields, 0).pack(_pm(seq))
     assert ours == ref
     frames = FrameParser().feed(ours)
     s = decode_hil_sensor(frames[0].payload)
     assert s.time_usec == t and s.fields_updated == fields and s.sensor_id == 0
-    np.testing.assert_array_equal(s.acc_frd, np.float32(v[0:3]))  # float32 on the wire
+    np.testing.assert_array_equal(
+        s.acc_frd, np.array(v[0:3], dtype=np.float32)
+    )  # float32 on the wire
 
 
 def test_hil_gps_state_quaternion_named_value_bytes() -> None:
@@ -203,3 +214,94 @@ def test_parser_frames_do_not_depend_on_segmentation(cuts: list[int]) -> None:
         k = c
     assert parts == whole
     assert [decode_hil_actuator_controls(f.payload).time_usec for f in whole] == [1, 2, 3, 4, 5]
+
+
+def _stream_pieces() -> list[bytes]:
+    """Frames of every kind the parser distinguishes: unsigned MAVLink 2 (truncated or not),
+    signed, MAVLink 1, unknown id, bad CRC, a lone magic byte and junk."""
+    p = MavlinkPacker(1, 1)
+    good = [
+        p.hil_actuator_controls(7, [0.25] * 16, 129, 1),
+        p.hil_sensor(
+            8, (0.1, 0.2, -9.8), (0.0, 0.0, 0.0), (0.2, 0.0, 0.4), 1013.0, 0.0, 1.0, 20.0, 0x1FFF
+        ),
+        p.named_value_float(9, b"ARM_JOINT", 0.5),
+    ]
+    ms = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    ms.signing.secret_key = bytes(range(32))
+    ms.signing.sign_outgoing = True
+    ms.signing.timestamp = 1
+    signed = ms.heartbeat_encode(6, 8, 0, 0, 0, 3).pack(ms)
+    m1 = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    v1 = m1.heartbeat_encode(6, 8, 0, 0, 0, 3).pack(m1, force_mavlink1=True)
+    bad = bytearray(good[0])
+    bad[-1] ^= 0x55
+    unknown = bytearray(good[2])
+    unknown[7] = 0xEE  # no such message id in the common dialect
+    # NAMED_VALUE_FLOAT with two bytes more than the dialect knows (a newer extension)
+    nvf = mav.MAVLink_named_value_float_message
+    body = struct.pack("<BBBBBBHB", nvf.unpacker.size + 2, 0, 0, 5, 1, 1, nvf.id, 0)
+    body += nvf.unpacker.pack(9, 0.5, b"ARM_JOINT") + b"\x01\x02"
+    crc = px4_sim.crc16_mcrf4xx(bytes((nvf.crc_extra,)), px4_sim.crc16_mcrf4xx(body))
+    long_payload = b"\xfd" + body + crc.to_bytes(2, "little")
+    return [
+        *good,
+        bytes(signed),
+        bytes(v1),
+        bytes(bad),
+        bytes(unknown),
+        b"\xfd",
+        b"junk\x00",
+        bytes(long_payload),
+    ]
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    order=st.lists(st.integers(0, 10), min_size=1, max_size=12),
+    cuts=st.lists(st.integers(0, 600), max_size=6),
+)
+def test_parser_fast_path_changes_nothing(order: list[int], cuts: list[int]) -> None:
+    """feed()'s in-line path for healthy MAVLink 2 frames gives the frames and counters the
+    general path (_try_frame) gives alone, for any mix of frames and junk and any segmentation."""
+    pieces = _stream_pieces()
+    stream = b"".join(pieces[k % len(pieces)] for k in order)
+    bounds = [*sorted({min(c, len(stream)) for c in cuts}), len(stream)]
+
+    def run(parser: FrameParser) -> tuple[list[px4_sim.Frame], tuple[int, ...]]:
+        out: list[px4_sim.Frame] = []
+        k = 0
+        for c in bounds:
+            out += parser.feed(stream[k:c])
+            k = c
+        counts = (parser.frames, parser.bad_crc, parser.garbage_bytes, parser.unknown_msgid)
+        return out, (*counts, len(parser._buf))
+
+    fast = run(FrameParser())
+    saved = dict(px4_sim._FAST_IN)
+    px4_sim._FAST_IN.clear()  # every frame through the general path
+    try:
+        general = run(FrameParser())
+    finally:
+        px4_sim._FAST_IN.update(saved)
+    assert fast == general
+    assert all(type(f.payload) is bytes for f in fast[0])
+
+
+def test_named_tuple_decoders_build_the_named_tuples() -> None:
+    p = MavlinkPacker(1, 1)
+    fr = FrameParser().feed(p.hil_actuator_controls(5, [0.5] * 16, 129, 1))[0]
+    a = decode_hil_actuator_controls(fr.payload)
+    assert type(a) is px4_sim.ActuatorControls
+    assert a == px4_sim.ActuatorControls(5, (0.5,) * 16, 129, 1) and a.armed
+    s = decode_hil_sensor(
+        FrameParser()
+        .feed(
+            p.hil_sensor(6, (1.0, 2.0, 3.0), (4.0, 5.0, 6.0), (7.0, 8.0, 9.0), 10, 11, 12, 13, 3)
+        )[0]
+        .payload
+    )
+    assert type(s) is px4_sim.HilSensor
+    assert s == px4_sim.HilSensor(
+        6, (1.0, 2.0, 3.0), (4.0, 5.0, 6.0), (7.0, 8.0, 9.0), 10, 11, 12, 13, 3, 0
+    )
