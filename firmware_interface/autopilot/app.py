@@ -15,9 +15,12 @@ from __future__ import annotations
 
 import math
 import select
+import struct
 import sys
 from dataclasses import dataclass
 from typing import Any
+
+from pymavlink.dialects.v20 import common as mav
 
 from firmware_interface import frames
 from firmware_interface.autopilot import commander as cmdr
@@ -35,6 +38,7 @@ from firmware_interface.autopilot.estimator import (
 )
 from firmware_interface.autopilot.mixer import Mixer
 from firmware_interface.autopilot.offboard_api import (
+    _W_NAMED_VALUE_FLOAT,
     GCS_RATES_HZ,
     M_HIGHRES_IMU,
     ONBOARD_RATES_HZ,
@@ -43,7 +47,7 @@ from firmware_interface.autopilot.offboard_api import (
 from firmware_interface.autopilot.params import AutopilotParams
 from firmware_interface.autopilot.sim_side import SimConnection
 from firmware_interface.link import Link, wall_clock
-from firmware_interface.px4_sim import Frame, SensorFields, decode, decode_hil_sensor
+from firmware_interface.px4_sim import Frame, HilSensor, SensorFields, decode
 from firmware_interface.scenario import Scenario
 from firmware_interface.signing import SigningConfig
 from firmware_interface.tap import Tap
@@ -55,6 +59,7 @@ _MSG_HIL_GPS = 113
 _MSG_HIL_STATE_QUATERNION = 115
 _MSG_NAMED_VALUE_FLOAT = 251
 _MSG_ODOMETRY = 331
+_OFFBOARD = cmdr.OFFBOARD
 _ARMED_IDLE = 0.001  # motor command at armed idle, as seen from PX4 SITL (PROTOCOLS.md s. 1)
 _SENSOR_STALE_US = 500_000
 # fields_updated groups as plain ints (IntFlag operations cost microseconds per tick)
@@ -69,6 +74,14 @@ _RENDEZVOUS_S = 60.0  # wall: a companion process start-up (imports, observers) 
 # wall: the companion listens (udpin) and cannot announce itself, so the offer is repeated; each
 # interval is start-up the run may lose after the companion is ready (two small datagrams each)
 _RENDEZVOUS_RESEND_S = 0.05
+# The plant's per-tick messages unpacked with one precomputed struct each (wire order of the
+# common dialect, PROTOCOLS.md section 1) rather than px4_sim.decode's name -> value dicts.
+_SENSOR_UNPACK = struct.Struct(mav.MAVLink_hil_sensor_message.unpacker.format).unpack
+_GPS_UNPACK = struct.Struct(mav.MAVLink_hil_gps_message.unpacker.format).unpack
+_GPS_NAMES = tuple(mav.MAVLink_hil_gps_message.ordered_fieldnames)  # no arrays: one value each
+_TRUTH_UNPACK = struct.Struct(mav.MAVLink_hil_state_quaternion_message.unpacker.format).unpack
+_NVF_UNPACK = struct.Struct(mav.MAVLink_named_value_float_message.unpacker.format).unpack
+_ARM_JOINT = b"ARM_JOINT"
 _IGNORE_ROLL_RATE, _IGNORE_PITCH_RATE, _IGNORE_YAW_RATE = 1, 2, 4
 _USE_THRUST_BODY, _IGNORE_THRUST, _IGNORE_ATTITUDE = 32, 64, 128
 
@@ -124,7 +137,15 @@ class Autopilot:
         self.t_ms = 0
         self.last_t_us: int | None = None
         self.R: tuple[float, ...] = quat_to_rot9(self.att.q)
-        self.last_sensor: Any = None
+        self.sensor_wire: tuple[Any, ...] | None = None  # the last HIL_SENSOR's wire values
+        self._arm_channel = sc.arm.channel
+        self._hover_u = self.pos_ctl.hover_u  # this tick's (PARAM_SET may change it)
+        # the offboard attitude setpoint's rotation and rates, converted once per setpoint
+        self._sp_q: tuple[float, ...] | None = None
+        self._sp_R: tuple[float, ...] = self.R
+        self._sp_rates: tuple[float | None, ...] | None = None
+        self._sp_omega = (0.0, 0.0, 0.0)
+        self._dt_nominal = 1.0 / sc.sensors.imu_rate_hz
         self.last_gps: dict[str, Any] | None = None
         self.sensor_seen_us = {
             "accel": -(1 << 62),
@@ -296,20 +317,17 @@ class Autopilot:
             self.tick(f.payload)
             return True
         if mid == _MSG_HIL_GPS:
-            self._on_gps(decode(f).fields)
+            self._on_gps(dict(zip(_GPS_NAMES, _GPS_UNPACK(f.payload), strict=True)))
         elif mid == _MSG_HIL_STATE_QUATERNION:
             # the plant's truth of this tick (it follows the tick's HIL_SENSOR): compared with
             # the estimate of the same sim time, for the report only
-            self._on_truth(decode(f).fields)
+            self._on_truth(_TRUTH_UNPACK(f.payload))
         elif mid == _MSG_NAMED_VALUE_FLOAT:
-            m = decode(f).fields
-            if str(m["name"]) == "ARM_JOINT":
-                self.arm_joint_rad = float(m["value"])
-                from pymavlink.dialects.v20 import common as mav
-
-                self.relay.append(
-                    mav.MAVLink_named_value_float_message(self.t_ms, b"ARM_JOINT", m["value"])
-                )
+            _, value, name = _NVF_UNPACK(f.payload)
+            if name.split(b"\x00", 1)[0] == _ARM_JOINT:
+                self.arm_joint_rad = value
+                # relayed as the flat wire tuple of NAMED_VALUE_FLOAT (offboard_api frames it)
+                self.relay.append((_W_NAMED_VALUE_FLOAT, (self.t_ms, value, _ARM_JOINT)))
         elif mid == _MSG_ODOMETRY:
             m = decode(f).fields
             self.pos.mocap(
@@ -336,12 +354,11 @@ class Autopilot:
         if not self.home_set and self.pos.converged:
             self.home_ned = list(self.pos.pos)
 
-    def _on_truth(self, m: dict[str, Any]) -> None:
-        q = m["attitude_quaternion"]
-        tq = self.truth_q = (q[0], q[1], q[2], q[3])
-        p = frames.geodetic_to_ned(
-            m["lat"] * 1e-7, m["lon"] * 1e-7, m["alt"] * 1e-3, *self.pos.home
-        )
+    def _on_truth(self, v: tuple[Any, ...]) -> None:
+        """HIL_STATE_QUATERNION's wire values: time_usec, attitude_quaternion[4], the rates,
+        lat, lon, alt, ..."""
+        tq = self.truth_q = (v[1], v[2], v[3], v[4])
+        p = frames.geodetic_to_ned(v[8] * 1e-7, v[9] * 1e-7, v[10] * 1e-3, *self.pos.home)
         tp = self.truth_pos = [float(p[0]), float(p[1]), float(p[2])]
         e = self.att.q
         d = abs(e[0] * tq[0] + e[1] * tq[1] + e[2] * tq[2] + e[3] * tq[3])
@@ -362,22 +379,28 @@ class Autopilot:
                 ),
             )
 
+    @property
+    def last_sensor(self) -> HilSensor | None:
+        """The last HIL_SENSOR (built on demand: the tick keeps the raw wire values)."""
+        v = self.sensor_wire
+        if v is None:
+            return None
+        return HilSensor(v[0], v[1:4], v[4:7], v[7:10], v[10], v[11], v[12], v[13], v[14], v[15])
+
     def tick(self, payload: bytes) -> None:
-        s = decode_hil_sensor(payload)
-        t = s.time_usec
-        dt = (
-            1.0 / self.sc.sensors.imu_rate_hz
-            if self.last_t_us is None
-            else (t - self.last_t_us) * 1e-6
-        )
+        # HIL_SENSOR wire values: time_usec, acc[3], gyro[3], mag[3], abs_pressure,
+        # diff_pressure, pressure_alt, temperature, fields_updated, id
+        v = self.sensor_wire = _SENSOR_UNPACK(payload)
+        t = v[0]
+        last = self.last_t_us
+        dt = self._dt_nominal if last is None else (t - last) * 1e-6
         if dt <= 0.0 or dt > 0.05:
-            dt = 1.0 / self.sc.sensors.imu_rate_hz
+            dt = self._dt_nominal
         self.last_t_us = t
         self.t_us = t
         self.t_ms = t // 1000
         self.ticks += 1
-        self.last_sensor = s
-        fu = s.fields_updated
+        fu = v[14]
         seen = self.sensor_seen_us
         if fu & _F_ACCEL:
             seen["accel"] = t
@@ -386,37 +409,40 @@ class Autopilot:
         mag = None
         if fu & _F_MAG:
             seen["mag"] = t
-            mag = s.mag_frd_gauss
-        acc = s.acc_frd
+            mag = (v[7], v[8], v[9])
+        acc = (v[1], v[2], v[3])
+        gyro = (v[4], v[5], v[6])
         cal = self.cal
-        if not cal.done and not self.commander.armed and cal.add(t, acc, s.gyro_frd):
-            self.att.bias = list(cal.gyro_bias)
-            self.att.initialized = False  # re-align from the calibrated accelerometer
-        elif cal.done and cal.enabled and not self.commander.armed and self.commander.landed:
-            g = s.gyro_frd
-            b = self.att.bias
-            if abs(g[0] - b[0]) + abs(g[1] - b[1]) + abs(g[2] - b[2]) < 0.02:  # at rest
+        c = self.commander
+        att = self.att
+        if not cal.done and not c.armed and cal.add(t, acc, gyro):
+            att.bias = list(cal.gyro_bias)
+            att.initialized = False  # re-align from the calibrated accelerometer
+        elif cal.done and cal.enabled and not c.armed and c.landed:
+            b = att.bias
+            if abs(gyro[0] - b[0]) + abs(gyro[1] - b[1]) + abs(gyro[2] - b[2]) < 0.02:  # at rest
                 cal.track(acc, dt)
         off = cal.acc_offset
         acc = (acc[0] - off[0], acc[1] - off[1], acc[2] - off[2])
-        c = self.commander
+        pos = self.pos
         if c.armed and not c.landed and cal.enabled:
-            v = self.pos.vel
-            w = self.att.omega_frd
+            vel = pos.vel
+            w = att.omega_frd
             # slow, unaccelerated-ish flight: no drag, no rotation effects on the reading
-            if v[0] * v[0] + v[1] * v[1] + v[2] * v[2] < 1.0 and w[0] * w[0] + w[1] * w[1] < 0.25:
+            if (
+                vel[0] * vel[0] + vel[1] * vel[1] + vel[2] * vel[2] < 1.0
+                and w[0] * w[0] + w[1] * w[1] < 0.25
+            ):
                 cal.track_flight(acc[0], acc[1], dt)
         self.acc_frd = acc
-        att = self.att
         att.t_us = t
-        att.update(dt, s.gyro_frd, acc, mag)
+        att.update(dt, gyro, acc, mag)
         R = quat_to_rot9(att.q)
         self.R = R
-        pos = self.pos
         pos.predict(dt, R, acc)
         if fu & _F_BARO:
             seen["baro"] = t
-            pos.baro(t, s.abs_pressure_hpa)
+            pos.baro(t, v[10])
         await_ms = self._await_ms
         if (
             await_ms is not None
@@ -428,14 +454,14 @@ class Autopilot:
             self._await_ms = None
             if self.companion_active:
                 self._wait_companion(await_ms)
-        c = self.commander
-        alt = self.home_ned[2] - pos.pos[2]
-        c.update(t, alt, pos.vel, self.thrust_u, self.pos_ctl.hover_u)
+        hover_u = self._hover_u = self.pos_ctl.hover_u
+        c.update(t, self.home_ned[2] - pos.pos[2], pos.vel, self.thrust_u, hover_u)
         self._control(dt)
         sim = self.sim
         if sim is not None:
             sim.send_actuators(t, self.controls, c.armed)
-        self._record(t)
+        if t - self._last_record_us >= _RECORD_US:
+            self._record(t)
 
     # ---- control -------------------------------------------------------------------------
 
@@ -479,16 +505,24 @@ class Autopilot:
         omega_d = (0.0, 0.0, 0.0)
         integrate = not c.landed
         p = self.params
-        if mode is cmdr.OFFBOARD and self.sp.kind == "attitude":
+        if mode is _OFFBOARD and self.sp.kind == "attitude":
             sp = self.sp
             if sp.use_attitude:
-                R_d = quat_to_rot9(sp.q)
+                q = sp.q
+                if q is not self._sp_q:  # a new setpoint (they come at the companion's rate)
+                    self._sp_q = q
+                    self._sp_R = quat_to_rot9(q)
+                R_d = self._sp_R
             else:
                 R_d = R  # rates only: the attitude error is zero by construction
-            omega_d = (sp.rates[0] or 0.0, sp.rates[1] or 0.0, sp.rates[2] or 0.0)
+            rates = sp.rates
+            if rates is not self._sp_rates:
+                self._sp_rates = rates
+                self._sp_omega = (rates[0] or 0.0, rates[1] or 0.0, rates[2] or 0.0)
+            omega_d = self._sp_omega
             u = sp.thrust if sp.thrust is not None else self.thrust_u
             # An idle vehicle on the ground must not wind up its integrator against the ground.
-            integrate = integrate and u > 0.5 * self.pos_ctl.hover_u
+            integrate = integrate and u > 0.5 * self._hover_u
         elif mode is cmdr.OFFBOARD and self.sp.kind == "position":
             sp = self.sp
             yaw = sp.yaw if sp.yaw is not None and math.isfinite(sp.yaw) else self.hold_yaw
@@ -530,15 +564,21 @@ class Autopilot:
         M = self.att_ctl.update(dt, R, omega, R_d, omega_d, integrate)
         if u <= 0.0 and not integrate and c.landed:
             M = (0.0, 0.0, 0.0)  # idle on the ground: no differential thrust
-        cmds = self.mixer.mix(u, M[0], M[1], M[2])
-        self.motors = [ci if ci > _ARMED_IDLE else _ARMED_IDLE for ci in cmds]
-        self._outputs()
+        c0, c1, c2, c3 = self.mixer.mix(u, M[0], M[1], M[2])
+        m0 = c0 if c0 > _ARMED_IDLE else _ARMED_IDLE
+        m1 = c1 if c1 > _ARMED_IDLE else _ARMED_IDLE
+        m2 = c2 if c2 > _ARMED_IDLE else _ARMED_IDLE
+        m3 = c3 if c3 > _ARMED_IDLE else _ARMED_IDLE
+        self.motors = [m0, m1, m2, m3]
+        ctl = self.controls
+        ctl[0], ctl[1], ctl[2], ctl[3] = m0, m1, m2, m3
+        ctl[self._arm_channel] = self.servo
 
     def _outputs(self) -> None:
         ctl = self.controls
         m = self.motors
         ctl[0], ctl[1], ctl[2], ctl[3] = m[0], m[1], m[2], m[3]
-        ctl[self.sc.arm.channel] = self.servo
+        ctl[self._arm_channel] = self.servo
 
     # ---- records -------------------------------------------------------------------------
 

@@ -84,11 +84,16 @@ class AttitudeController:
     ) -> tuple[float, float, float]:
         """Moments (N m, FRD) that drive R to R_d."""
         p = self.p
-        eR = attitude_error(R, R_d)
-        self.e_R = eR
-        rmax = p.rate_max_rad_s
+        # attitude_error(R, R_d) written out (a call and a tuple less per tick)
+        a0, a1, a2, a3, a4, a5, a6, a7, a8 = R_d
+        b0, b1, b2, b3, b4, b5, b6, b7, b8 = R
+        ex = 0.5 * ((a2 * b1 + a5 * b4 + a8 * b7) - (a1 * b2 + a4 * b5 + a7 * b8))
+        ey = 0.5 * ((a0 * b2 + a3 * b5 + a6 * b8) - (a2 * b0 + a5 * b3 + a8 * b6))
+        ez = 0.5 * ((a1 * b0 + a4 * b3 + a7 * b6) - (a0 * b1 + a3 * b4 + a6 * b7))
+        self.e_R = (ex, ey, ez)
         wdx, wdy, wdz = omega_d
         if wdx != 0.0 or wdy != 0.0 or wdz != 0.0:
+            rmax = p.rate_max_rad_s
             wdx = max(-rmax, min(rmax, wdx))
             wdy = max(-rmax, min(rmax, wdy))
             wdz = max(-rmax, min(rmax, wdz))
@@ -107,9 +112,9 @@ class AttitudeController:
         ia = self.integral
         # Integrate only near the target: a large transient would wind the integral up and
         # leave a slow overshoot; the integral is there for steady torques (arm, contact).
-        if integrate and eR[0] * eR[0] + eR[1] * eR[1] + eR[2] * eR[2] < _I_ZONE2:
+        if integrate and ex * ex + ey * ey + ez * ez < _I_ZONE2:
             lim = p.att_i_limit
-            i0, i1, i2 = ia[0] + eR[0] * dt, ia[1] + eR[1] * dt, ia[2] + eR[2] * dt
+            i0, i1, i2 = ia[0] + ex * dt, ia[1] + ey * dt, ia[2] + ez * dt
             ia[0] = lim if i0 > lim else (-lim if i0 < -lim else i0)
             ia[1] = lim if i1 > lim else (-lim if i1 < -lim else i1)
             ia[2] = lim if i2 > lim else (-lim if i2 < -lim else i2)
@@ -121,9 +126,9 @@ class AttitudeController:
         gy = wz * Jx * wx - wx * Jz * wz
         gz = wx * Jy * wy - wy * Jx * wx
         return (
-            -Jx * (kr[0] * eR[0] + kw[0] * ewx + ki[0] * ia[0]) + gx,
-            -Jy * (kr[1] * eR[1] + kw[1] * ewy + ki[1] * ia[1]) + gy,
-            -Jz * (kr[2] * eR[2] + kw[2] * ewz + ki[2] * ia[2]) + gz,
+            -Jx * (kr[0] * ex + kw[0] * ewx + ki[0] * ia[0]) + gx,
+            -Jy * (kr[1] * ey + kw[1] * ewy + ki[1] * ia[1]) + gy,
+            -Jz * (kr[2] * ez + kw[2] * ewz + ki[2] * ia[2]) + gz,
         )
 
 

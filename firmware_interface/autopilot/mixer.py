@@ -36,6 +36,25 @@ def allocation_matrix(v: VehicleConfig) -> np.ndarray:
     return A
 
 
+def _lo_hi(a: float, b: float, c: float, d: float) -> tuple[float, float]:
+    """(min, max) of four floats as min() / max() pick them (the first of equals wins, so
+    signed zeros and NaNs come out as the builtins give them), without the iterator."""
+    lo = hi = a
+    if b < lo:
+        lo = b
+    if b > hi:
+        hi = b
+    if c < lo:
+        lo = c
+    if c > hi:
+        hi = c
+    if d < lo:
+        lo = d
+    if d > hi:
+        hi = d
+    return lo, hi
+
+
 class Mixer:
     def __init__(self, v: VehicleConfig) -> None:
         self.k_f = v.k_f
@@ -50,6 +69,7 @@ class Mixer:
         self._mx = tuple(float(Ainv[i, 1]) for i in range(4))
         self._my = tuple(float(Ainv[i, 2]) for i in range(4))
         self._mz = tuple(float(Ainv[i, 3]) for i in range(4))
+        self._inv_range = 1.0 / (self.omega_max - self.omega_min)
         self.thrusts = [0.0, 0.0, 0.0, 0.0]
         self.saturated = False
 
@@ -67,25 +87,27 @@ class Mixer:
         return self.k_f * om * om
 
     def mix(self, u: float, mx: float, my: float, mz: float) -> list[float]:
-        """Motor commands [c_1..c_4] for collective u (normalized) and FRD moments (N m)."""
+        """Motor commands [c_1..c_4] for collective u (normalized) and FRD moments (N m).
+
+        Written out per rotor (no lists; min / max as comparisons in the builtins' order, so
+        ties and signed zeros come out as they did): this runs every 4 ms tick."""
         tmin, tmax = self.t_rotor_min, self.t_rotor_max
         T = (0.0 if u < 0.0 else (1.0 if u > 1.0 else u)) * self.thrust_max_n
         ax, ay, az = self._mx, self._my, self._mz
-        rp = [
-            ax[0] * mx + ay[0] * my,
-            ax[1] * mx + ay[1] * my,
-            ax[2] * mx + ay[2] * my,
-            ax[3] * mx + ay[3] * my,
-        ]
-        yw = [az[0] * mz, az[1] * mz, az[2] * mz, az[3] * mz]
+        r0 = ax[0] * mx + ay[0] * my
+        r1 = ax[1] * mx + ay[1] * my
+        r2 = ax[2] * mx + ay[2] * my
+        r3 = ax[3] * mx + ay[3] * my
+        y0, y1, y2, y3 = az[0] * mz, az[1] * mz, az[2] * mz, az[3] * mz
         c0 = self._col[0] * T  # symmetric frames: every rotor carries T / 4 of the collective
         sat = False
         # 1) roll/pitch differential larger than the rotor range: scale it (keeps its direction).
-        lo_rp, hi_rp = min(rp), max(rp)
+        lo_rp, hi_rp = _lo_hi(r0, r1, r2, r3)
         span = hi_rp - lo_rp
-        if span > tmax - tmin:
-            s = (tmax - tmin) / span
-            rp = [r * s for r in rp]
+        rng = tmax - tmin
+        if span > rng:
+            s = rng / span
+            r0, r1, r2, r3 = r0 * s, r1 * s, r2 * s, r3 * s
             lo_rp, hi_rp = lo_rp * s, hi_rp * s
             sat = True
         # 2) shift the collective so c0 + rp fits [tmin, tmax] (the shift is common to all).
@@ -95,28 +117,32 @@ class Mixer:
         elif c0 + hi_rp > tmax:
             c0 = tmax - hi_rp
             sat = True
-        out = [c0 + rp[0], c0 + rp[1], c0 + rp[2], c0 + rp[3]]
+        o0, o1, o2, o3 = c0 + r0, c0 + r1, c0 + r2, c0 + r3
         # 3) yaw: applied in full if it fits, else scaled down; it never moves the collective
         # (in contact a collective change is a change of the pushing force).
-        tot = [out[0] + yw[0], out[1] + yw[1], out[2] + yw[2], out[3] + yw[3]]
-        lo, hi = min(tot), max(tot)
+        t0, t1, t2, t3 = o0 + y0, o1 + y1, o2 + y2, o3 + y3
+        lo, hi = _lo_hi(t0, t1, t2, t3)
         if lo >= tmin and hi <= tmax:
-            out = tot
+            out = [t0, t1, t2, t3]
         else:
             s = 1.0
-            for i in range(4):
-                y = yw[i]
+            for o, y in ((o0, y0), (o1, y1), (o2, y2), (o3, y3)):
                 if y > 0.0:
-                    s = min(s, (tmax - out[i]) / y)
+                    v = (tmax - o) / y
+                    if v < s:
+                        s = v
                 elif y < 0.0:
-                    s = min(s, (tmin - out[i]) / y)
-            s = max(0.0, s)
-            out = [out[i] + s * yw[i] for i in range(4)]
+                    v = (tmin - o) / y
+                    if v < s:
+                        s = v
+            if not s > 0.0:
+                s = 0.0
+            out = [o0 + s * y0, o1 + s * y1, o2 + s * y2, o3 + s * y3]
             sat = True
         self.saturated = sat
         self.thrusts = out
         # Thrust curve inversion, inline: c = (sqrt(T_i / k_f) - omega_min) / range.
-        kf, om0, inv = self.k_f, self.omega_min, 1.0 / (self.omega_max - self.omega_min)
+        kf, om0, inv = self.k_f, self.omega_min, self._inv_range
         cmds = []
         for t in out:
             c = ((t / kf) ** 0.5 - om0) * inv if t > 0.0 else -om0 * inv

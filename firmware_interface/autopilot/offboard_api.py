@@ -10,11 +10,18 @@ and the PARAM protocol over ``params.PARAM_TABLE``.
 Streams are scheduled on sim time (one check per HIL_SENSOR tick) and HIGHRES_IMU goes last
 among a tick's messages, which the companion lockstep relies on (docs/INTERFACES.md).
 Every message is handed to its handler through ``link.Dispatcher`` (no recv_match).
+
+The streams that go out every control period (and the GCS's faster ones) are built as flat
+tuples of wire values and framed here with a precomputed ``struct`` packer, the bytes
+``Link.encode`` gives for the pymavlink message (MAVLink 2 framing, mavlink-devguide
+"Serialization"; tested, sequence wrap included); a signing link frames them through
+``Link.encode`` as pymavlink messages built from the same tuples.
 """
 
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
@@ -25,6 +32,11 @@ from firmware_interface.autopilot import commander as cmdr
 from firmware_interface.autopilot import params as prm
 from firmware_interface.frames import ned_to_geodetic, rot_to_quat
 from firmware_interface.link import Dispatcher, Link
+
+try:  # the C CRC directly (what Link uses); the pure-Python X.25 only without fastcrc
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+except ImportError:  # pragma: no cover - fastcrc ships with pymavlink's usual installs
+    from firmware_interface.link import _mcrf4xx_py as _mcrf4xx  # type: ignore[assignment]
 
 if TYPE_CHECKING:
     from firmware_interface.autopilot.app import Autopilot
@@ -116,6 +128,69 @@ _CAPS = (
 _SW_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255
 
 
+_HDR9 = struct.Struct("<BBBBBBHB")  # MAVLink 2 header after STX: len .. msgid (mavlink-devguide)
+Flat = tuple[Any, ...]  # a message's field values in wire order, arrays flattened
+
+
+class _Wire:
+    """One message type's flat-tuple packer, and the pymavlink message of a flat tuple."""
+
+    __slots__ = ("cls", "crc_extra", "fields", "msgid", "pack")
+
+    def __init__(self, cls: Any) -> None:
+        self.cls = cls
+        self.msgid = int(cls.id)
+        self.crc_extra = bytes((cls.crc_extra,))
+        ftype = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+        # (name, number of flat values or 0 for a scalar) in wire order; a char array is one
+        # bytes value of the struct, as pymavlink packs it
+        self.fields = tuple(
+            (name, n if ftype[name] != "char" else 0)
+            for name, n in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True)
+        )
+        self.pack = struct.Struct(cls.unpacker.format).pack
+
+    def message(self, flat: Flat) -> Any:
+        kw: dict[str, Any] = {}
+        i = 0
+        for name, n in self.fields:
+            if n:
+                kw[name] = list(flat[i : i + n])
+                i += n
+            else:
+                kw[name] = flat[i]
+                i += 1
+        return self.cls(**kw)
+
+
+_W_ATTITUDE = _Wire(mav.MAVLink_attitude_message)
+_W_ATTITUDE_QUATERNION = _Wire(mav.MAVLink_attitude_quaternion_message)
+_W_LOCAL_POSITION_NED = _Wire(mav.MAVLink_local_position_ned_message)
+_W_GLOBAL_POSITION_INT = _Wire(mav.MAVLink_global_position_int_message)
+_W_ACTUATOR_OUTPUT_STATUS = _Wire(mav.MAVLink_actuator_output_status_message)
+_W_HIGHRES_IMU = _Wire(mav.MAVLink_highres_imu_message)
+_W_NAMED_VALUE_FLOAT = _Wire(mav.MAVLink_named_value_float_message)
+_ZERO16 = (0.0,) * 16
+_IMU_ZERO = (0.0,) * 13 + (0, 0)
+
+
+def frame_flat(link: Link, w: _Wire, flat: Flat) -> bytes:
+    """The frame ``link.encode(w.message(flat))`` gives on an unsigned link (next sequence)."""
+    payload = w.pack(*flat)
+    # MAVLink 2 truncates trailing zero bytes of the payload (at least one byte stays).
+    plen = len(payload.rstrip(b"\x00")) or 1
+    if plen < len(payload):
+        payload = payload[:plen]
+    m = link.mav
+    seq = m.seq
+    m.seq = (seq + 1) & 0xFF
+    msgid = w.msgid
+    body = _HDR9.pack(plen, 0, 0, seq, m.srcSystem, m.srcComponent, msgid & 0xFFFF, msgid >> 16)
+    body += payload
+    # X.25 is a running CRC: over body + crc_extra in one call = body, then crc_extra
+    return b"\xfd" + body + _mcrf4xx(body + w.crc_extra, 0xFFFF).to_bytes(2, "little")
+
+
 class StreamTable:
     """Message intervals on sim time; ``due(t)`` lists the messages to send this tick."""
 
@@ -152,7 +227,7 @@ class StreamTable:
 
     def due(self, t_us: int) -> list[int]:
         if t_us < self._min_next:
-            return []
+            return _NOTHING_DUE
         out = []
         nxt = self.next_us
         mn = 1 << 62
@@ -172,6 +247,9 @@ class StreamTable:
         return out
 
 
+_NOTHING_DUE: list[int] = []  # shared, never appended to: due() of a quiet tick allocates nothing
+
+
 class OffboardServer:
     """One MAVLink link of the autopilot (the onboard API or the GCS)."""
 
@@ -180,7 +258,8 @@ class OffboardServer:
         self.link = link
         self.name = name
         self.streams = StreamTable(rates_hz)
-        self.pending: list[Any] = []  # messages to send with the next tick's streams
+        # messages to send with the next tick's streams: pymavlink messages, or (_Wire, flat)
+        self.pending: list[Any] = []
         self.commands = 0
         self.acks_sent = 0
         self.setpoints_rejected = 0
@@ -197,6 +276,18 @@ class OffboardServer:
         d.on("PARAM_REQUEST_LIST", self._on_param_request_list)
         d.on("PARAM_REQUEST_READ", self._on_param_request_read)
         d.on("PARAM_SET", self._on_param_set)
+        # The streams built as flat wire tuples (framed without a pymavlink object).
+        self._flat: dict[int, tuple[_Wire, Callable[[], Flat]]] = {
+            M_GLOBAL_POSITION_INT: (_W_GLOBAL_POSITION_INT, self.global_position_int_flat),
+            M_ATTITUDE: (_W_ATTITUDE, self.attitude_flat),
+            M_ATTITUDE_QUATERNION: (_W_ATTITUDE_QUATERNION, self.attitude_quaternion_flat),
+            M_LOCAL_POSITION_NED: (_W_LOCAL_POSITION_NED, self.local_position_ned_flat),
+            M_ACTUATOR_OUTPUT_STATUS: (
+                _W_ACTUATOR_OUTPUT_STATUS,
+                self.actuator_output_status_flat,
+            ),
+            M_HIGHRES_IMU: (_W_HIGHRES_IMU, self.highres_imu_flat),
+        }
         self._builders: dict[int, Callable[[], Any]] = {
             M_HEARTBEAT: self.heartbeat,
             M_SYS_STATUS: self.sys_status,
@@ -232,16 +323,26 @@ class OffboardServer:
         out = self.pending
         self.pending = []
         b = self._builders
+        flat = self._flat
         for k in due:
-            out.append(b[k]())
+            f = flat.get(k)
+            out.append(b[k]() if f is None else (f[0], f[1]()))
         # One datagram per tick with all its frames in order (PX4's mavlink module also packs
         # a tick's messages into one UDP packet; every MAVLink parser reads all frames of a
         # datagram), HIGHRES_IMU last. Saves a sendto per message.
         link = self.link
         enc = link.encode
-        data = b"".join([enc(m) for m in out])
+        signed = link.mav.signing.sign_outgoing
+        frames = []
+        for m in out:
+            if type(m) is not tuple:
+                frames.append(enc(m))
+            elif signed:
+                frames.append(enc(m[0].message(m[1])))
+            else:
+                frames.append(frame_flat(link, m[0], m[1]))
         link.counters.sent += len(out)
-        link.send_bytes(data)
+        link.send_bytes(b"".join(frames))
         return bool(due) and due[-1] == M_HIGHRES_IMU
 
     def status_text(self, text: str, severity: int = mav.MAV_SEVERITY_INFO) -> None:
@@ -296,36 +397,48 @@ class OffboardServer:
             g["vel"], g["cog"], g["satellites_visible"],
         )  # fmt: skip
 
-    def global_position_int(self) -> Any:
+    def global_position_int_flat(self) -> Flat:
         ap = self.ap
         p, v = ap.pos.pos, ap.pos.vel
         lat, lon, alt = ned_to_geodetic(p, *ap.pos.home)
         yaw = ap.euler()[2]
         hdg = round(math.degrees(yaw) % 360.0 * 100) % 36000
-        return mav.MAVLink_global_position_int_message(
+        return (
             ap.t_ms, int(lat * 1e7), int(lon * 1e7), int(alt * 1000),
             int((ap.home_ned[2] - p[2]) * 1000),
             _i16(v[0] * 100), _i16(v[1] * 100), _i16(v[2] * 100), hdg,
         )  # fmt: skip
 
-    def attitude(self) -> Any:
+    def global_position_int(self) -> Any:
+        return _W_GLOBAL_POSITION_INT.message(self.global_position_int_flat())
+
+    def attitude_flat(self) -> Flat:
         ap = self.ap
         r, p, y = ap.euler()
         w = ap.att.omega_frd
-        return mav.MAVLink_attitude_message(ap.t_ms, r, p, y, w[0], w[1], w[2])
+        return (ap.t_ms, r, p, y, w[0], w[1], w[2])
+
+    def attitude(self) -> Any:
+        return _W_ATTITUDE.message(self.attitude_flat())
+
+    def attitude_quaternion_flat(self) -> Flat:
+        ap = self.ap
+        att = ap.att
+        q = att.q
+        w = att.omega_frd
+        return (ap.t_ms, q[0], q[1], q[2], q[3], w[0], w[1], w[2], 0.0, 0.0, 0.0, 0.0)
 
     def attitude_quaternion(self) -> Any:
+        return _W_ATTITUDE_QUATERNION.message(self.attitude_quaternion_flat())
+
+    def local_position_ned_flat(self) -> Flat:
         ap = self.ap
-        q = ap.att.q
-        w = ap.att.omega_frd
-        return mav.MAVLink_attitude_quaternion_message(
-            ap.t_ms, q[0], q[1], q[2], q[3], w[0], w[1], w[2], [0.0, 0.0, 0.0, 0.0]
-        )
+        pos = ap.pos
+        p, v = pos.pos, pos.vel
+        return (ap.t_ms, p[0], p[1], p[2], v[0], v[1], v[2])
 
     def local_position_ned(self) -> Any:
-        ap = self.ap
-        p, v = ap.pos.pos, ap.pos.vel
-        return mav.MAVLink_local_position_ned_message(ap.t_ms, p[0], p[1], p[2], v[0], v[1], v[2])
+        return _W_LOCAL_POSITION_NED.message(self.local_position_ned_flat())
 
     def odometry(self) -> Any:
         ap = self.ap
@@ -354,26 +467,30 @@ class OffboardServer:
             ap.t_ms, 0, list(sp), wd[0], wd[1], wd[2], ap.thrust_u
         )
 
-    def actuator_output_status(self) -> Any:
+    def actuator_output_status_flat(self) -> Flat:
         ap = self.ap
-        act = [*ap.controls, *([0.0] * 16)]
-        return mav.MAVLink_actuator_output_status_message(ap.t_us, (1 << 16) - 1, act)
+        return (ap.t_us, (1 << 16) - 1, *ap.controls, *_ZERO16)
+
+    def actuator_output_status(self) -> Any:
+        return _W_ACTUATOR_OUTPUT_STATUS.message(self.actuator_output_status_flat())
 
     def timesync_request(self) -> Any:
         return mav.MAVLink_timesync_message(0, self.ap.t_us * 1000)
 
-    def highres_imu(self) -> Any:
+    def highres_imu_flat(self) -> Flat:
         ap = self.ap
-        s = ap.last_sensor
+        v = ap.sensor_wire  # HIL_SENSOR: ..., mag[3] at 7, the pressures and temperature to 13
+        if v is None:
+            return (ap.t_us, *_IMU_ZERO)
         w = ap.att.omega_frd
-        if s is None:
-            return mav.MAVLink_highres_imu_message(ap.t_us, *([0.0] * 13), 0, 0)
-        a, m = ap.acc_frd, s.mag_frd_gauss
-        return mav.MAVLink_highres_imu_message(
-            ap.t_us, a[0], a[1], a[2], w[0], w[1], w[2], m[0], m[1], m[2],
-            s.abs_pressure_hpa, s.diff_pressure_hpa, s.pressure_alt_m, s.temperature_c,
-            0x1FFF, 0,
+        a = ap.acc_frd
+        return (
+            ap.t_us, a[0], a[1], a[2], w[0], w[1], w[2], v[7], v[8], v[9],
+            v[10], v[11], v[12], v[13], 0x1FFF, 0,
         )  # fmt: skip
+
+    def highres_imu(self) -> Any:
+        return _W_HIGHRES_IMU.message(self.highres_imu_flat())
 
     def autopilot_version(self) -> Any:
         return mav.MAVLink_autopilot_version_message(

@@ -70,10 +70,12 @@ class SimClosedError(ConnectionError):
 
 
 _ACT = mav.MAVLink_hil_actuator_controls_message
-_ACT_STRUCT = struct.Struct(_ACT.unpacker.format)
-_ACT_LEN = _ACT_STRUCT.size
+_ACT_LEN = struct.calcsize(_ACT.unpacker.format)
 _ACT_CRC_EXTRA = bytes((_ACT.crc_extra,))
-_HDR = struct.Struct("<BBBBBBHB")
+# The MAVLink 2 header after STX (len, incompat, compat, seq, sysid, compid, msgid) and the
+# payload in one packer: one pack call per frame.
+_ACT_BODY = struct.Struct("<BBBBBBHB" + _ACT.unpacker.format.lstrip("<"))
+_ACT_ID_LO, _ACT_ID_HI = _ACT.id & 0xFFFF, _ACT.id >> 16
 
 
 def pack_actuator_controls(
@@ -82,15 +84,14 @@ def pack_actuator_controls(
     """HIL_ACTUATOR_CONTROLS frame, the hot-path way: mode (the last wire byte) is never 0, so
     MAVLink 2 trailing-zero truncation never applies and the header is fixed."""
     mode = 1 | MODE_FLAG_SAFETY_ARMED if armed else 1
-    payload = _ACT_STRUCT.pack(time_usec, HIL_ACTUATOR_CONTROLS_LOCKSTEP, *controls, mode)
     seq = packer.seq
     packer.seq = (seq + 1) & 0xFF
-    body = (
-        _HDR.pack(_ACT_LEN, 0, 0, seq, packer.sysid, packer.compid, _ACT.id & 0xFFFF, _ACT.id >> 16)
-        + payload
-    )
-    crc = crc16_mcrf4xx(_ACT_CRC_EXTRA, crc16_mcrf4xx(body))
-    return b"\xfd" + body + crc.to_bytes(2, "little")
+    body = _ACT_BODY.pack(
+        _ACT_LEN, 0, 0, seq, packer.sysid, packer.compid, _ACT_ID_LO, _ACT_ID_HI,
+        time_usec, HIL_ACTUATOR_CONTROLS_LOCKSTEP, *controls, mode,
+    )  # fmt: skip
+    # X.25 is a running CRC: over body + crc_extra in one call = body, then crc_extra
+    return b"\xfd" + body + crc16_mcrf4xx(body + _ACT_CRC_EXTRA).to_bytes(2, "little")
 
 
 class SimConnection:
