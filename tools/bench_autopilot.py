@@ -4,7 +4,8 @@ Feeds synthetic HIL_SENSOR / HIL_GPS / HIL_STATE_QUATERNION bytes (recorded in a
 ``firmware_interface.autopilot.synthetic.SyntheticPlant`` flying a hover, so the plant's cost is
 not measured) through the autopilot in-process: frame parsing, estimator, commander,
 controllers, mixer, HIL_ACTUATOR_CONTROLS packing and the offboard telemetry streams sent over
-real loopback UDP links, as the full-lockstep stack runs them: the truth at the rate the
+real loopback UDP links, as the full-lockstep stack runs them (``Autopilot._process`` of each
+plant packet: HIL_SENSOR first, the ARM_JOINT relay): the truth at the rate the
 autopilot asks the plant for (``sim_side.HIL_STATE_INTERVAL_US``), the onboard link with the
 streams the companion asks for (``udt_sitl.offboard``: ATTITUDE_QUATERNION, LOCAL_POSITION_NED,
 ACTUATOR_OUTPUT_STATUS, HIGHRES_IMU at its control rate, ATTITUDE, GLOBAL_POSITION_INT,
@@ -68,6 +69,8 @@ def record_flight(seconds: float) -> tuple[list[list[bytes]], Autopilot]:
     ap = Autopilot(sc)
     pl = SyntheticPlant(sc, seed=2)
     fp = FrameParser()
+    joint = MavlinkPacker(1, 200)
+    joint_us = round(1e6 / sc.sensors.joint_rate_hz)
     ticks: list[list[bytes]] = []
     hover = ap.pos_ctl.hover_u
     q = frames.rot_to_quat(frames.euler_to_rot(math.radians(3.0), 0.0, 0.0))
@@ -76,6 +79,11 @@ def record_flight(seconds: float) -> tuple[list[list[bytes]], Autopilot]:
         data = pl.frames()
         if pl.t_us % HIL_STATE_INTERVAL_US:  # the plant sends truth at the rate asked for
             data = [d for d in data if d[7] != MSG_HIL_STATE_QUATERNION]
+        # The plant's packet order (sim/bridge.py): HIL_SENSOR first, then the rest of the
+        # tick, with the arm joint angle at sensors.joint_rate_hz (relayed to the companion).
+        data = [data[-1], *data[:-1]]
+        if pl.t_us % joint_us == 0:
+            data.append(joint.named_value_float(pl.t_us // 1000, b"ARM_JOINT", 0.1))
         ticks.append(data)
         for f in fp.feed(b"".join(data)):
             ap.handle_frame(f)
@@ -119,9 +127,7 @@ def bench(ticks: list[list[bytes]], profile: bool) -> None:
     t_sink = 0.0
     t0 = time.process_time()
     for k, blob in enumerate(blobs):
-        for f in split(blob):
-            if ap.handle_frame(f):
-                ap._after_tick()
+        ap._process(split(blob))  # the main loop's per-read path
         if k == 750:
             ap.cmd_arm(False)
         if k >= 750 and k % 5 == 0:
