@@ -223,7 +223,8 @@ class Px4Encoder:
         self.plant = plant
         self.packer = packer
         w = plant.scenario.world
-        self._home = (w.home_lat_deg, w.home_lon_deg, w.home_alt_m)
+        self._geodetic = _Geodetic(w.home_lat_deg, w.home_lon_deg, w.home_alt_m)
+        self._mg_per_m_s2 = 1000.0 / w.gravity_m_s2
         self.state_interval_us: float | None = None  # HIL_STATE_QUATERNION off until asked for
         self._next_state_us = 0.0
 
@@ -314,11 +315,11 @@ class Px4Encoder:
     def _state_quaternion(self, t: int) -> bytes:
         tr = self.plant.truth
         p, v = tr.pos_w, tr.vel_w
-        lat, lon, alt = ned_to_geodetic_fast(p[0], -p[1], -p[2], *self._home)
+        lat, lon, alt = self._geodetic(p[0], -p[1], -p[2])
         q = tr.quat_w_b
         om = tr.omega_b
         sf = tr.specific_force_b
-        mg = 1000.0 / self.plant.scenario.world.gravity_m_s2
+        mg = self._mg_per_m_s2
         return self.packer.hil_state_quaternion(
             t,
             (q[0], q[1], -q[2], -q[3]),
@@ -335,15 +336,31 @@ def ned_to_geodetic_fast(
     n: float, e: float, d: float, lat0_deg: float, lon0_deg: float, alt0_m: float
 ) -> tuple[float, float, float]:
     """``frames.ned_to_geodetic`` in plain floats (the same formulas, no numpy), for 200 Hz."""
-    lat0, lon0 = math.radians(lat0_deg), math.radians(lon0_deg)
-    x, y = n / frames.EARTH_RADIUS_M, e / frames.EARTH_RADIUS_M
-    c = math.sqrt(x * x + y * y)
-    if c == 0.0:
-        return lat0_deg, lon0_deg, alt0_m - d
-    sin_c, cos_c = math.sin(c), math.cos(c)
-    lat = math.asin(cos_c * math.sin(lat0) + x * sin_c * math.cos(lat0) / c)
-    lon = lon0 + math.atan2(y * sin_c, c * math.cos(lat0) * cos_c - x * math.sin(lat0) * sin_c)
-    return math.degrees(lat), math.degrees(lon), alt0_m - d
+    return _Geodetic(lat0_deg, lon0_deg, alt0_m)(n, e, d)
+
+
+class _Geodetic:
+    """``ned_to_geodetic_fast`` about one home, its trigonometry of the home computed once."""
+
+    __slots__ = ("_alt0", "_cos_lat0", "_lat0_deg", "_lon0", "_lon0_deg", "_radius", "_sin_lat0")
+
+    def __init__(self, lat0_deg: float, lon0_deg: float, alt0_m: float) -> None:
+        self._lat0_deg, self._lon0_deg, self._alt0 = lat0_deg, lon0_deg, alt0_m
+        lat0 = math.radians(lat0_deg)
+        self._lon0 = math.radians(lon0_deg)
+        self._sin_lat0, self._cos_lat0 = math.sin(lat0), math.cos(lat0)
+        self._radius = frames.EARTH_RADIUS_M
+
+    def __call__(self, n: float, e: float, d: float) -> tuple[float, float, float]:
+        x, y = n / self._radius, e / self._radius
+        c = math.sqrt(x * x + y * y)
+        if c == 0.0:
+            return self._lat0_deg, self._lon0_deg, self._alt0 - d
+        sin_c, cos_c = math.sin(c), math.cos(c)
+        s0, c0 = self._sin_lat0, self._cos_lat0
+        lat = math.asin(cos_c * s0 + x * sin_c * c0 / c)
+        lon = self._lon0 + math.atan2(y * sin_c, c * c0 * cos_c - x * s0 * sin_c)
+        return math.degrees(lat), math.degrees(lon), self._alt0 - d
 
 
 def _set_rcvtimeo(sock: socket.socket, timeout_s: float) -> bool:

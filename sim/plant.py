@@ -79,6 +79,8 @@ _SWITCH_AFTER = 8
 #: stopped (the exponential spin-down never reaches 0 exactly)
 _IDLE_OMEGA = 1e-3
 
+_ZERO3 = (0.0, 0.0, 0.0)
+
 
 class PlantError(RuntimeError):
     """The physics engine could not be set up or stepped."""
@@ -208,7 +210,7 @@ class Plant:
         self._idle = False
         self._set_idle(True)
         self.set_servo(0.0)
-        self._omega = [0.0, 0.0, 0.0, 0.0]
+        self._omega: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         self._omega_target = [0.0, 0.0, 0.0, 0.0]
         self.steps = 0
         self.time_us = 0
@@ -241,8 +243,9 @@ class Plant:
         self._servo_target = math.nan
         self.set_servo(joint_rad / self._servo_range)
         if rotor_omega is not None:
-            self._omega = [float(c) for c in rotor_omega]
-            self._omega_target = list(self._omega)
+            w0, w1, w2, w3 = (float(c) for c in rotor_omega)
+            self._omega = (w0, w1, w2, w3)
+            self._omega_target = [w0, w1, w2, w3]
         self._q_prev = (w, x, y, z)
         self._v_prev = (0.0, 0.0, 0.0)
         self._omega_b_prev = (0.0, 0.0, 0.0)
@@ -405,7 +408,7 @@ class Plant:
         if idle:
             # stopped rotors: no rotor wrench (k_f * 1e-3^2 would be 1e-11 N), only drag
             w0 = w1 = w2 = w3 = 0.0
-            self._omega = [0.0, 0.0, 0.0, 0.0]
+            self._omega = (0.0, 0.0, 0.0, 0.0)
         x0, y0, x1, y1, x2, y2, x3, y3, s0, s1, s2, s3 = self._geom
         fx = fy = fzd = 0.0
         if self._drag > 0.0:
@@ -464,7 +467,7 @@ class Plant:
                 cid,
             )
             step_sim(cid)
-        self._omega = [w0, w1, w2, w3]
+        self._omega = (w0, w1, w2, w3)
         self.steps += n_steps
         self.time_us = self.steps * self.dt_us
         self._update_truth(n_steps)
@@ -518,66 +521,77 @@ class Plant:
             cid,
         )
         pb.stepSimulation(cid)
-        self._omega = [w0, w1, w2, w3]
+        self._omega = (w0, w1, w2, w3)
         self.steps += n
         self.time_us = self.steps * self.dt_us
         self._update_truth(n)
 
     def _update_truth(self, n_steps: int) -> None:
+        # One pass in plain floats: this runs every tick, and a call or a tuple saved here is
+        # ~0.1-0.3 us. Positional physicsClientId (cid), as in advance().
         cid = self._client
         body = self._body
         tr = self.truth
-        # positional physicsClientId (cid), as in advance(): once per tick, every tick
         pos, orn = pb.getBasePositionAndOrientation(body, cid)
         vel, omw = pb.getBaseVelocity(body, cid)
         joint = pb.getJointState(body, self._arm, cid)
         qx, qy, qz, qw = orn
         r = _rot(qw, qx, qy, qz)
-        ob = (
-            r[0] * omw[0] + r[3] * omw[1] + r[6] * omw[2],
-            r[1] * omw[0] + r[4] * omw[1] + r[7] * omw[2],
-            r[2] * omw[0] + r[5] * omw[1] + r[8] * omw[2],
-        )
-        g = self._g
+        r0, r1, r2, r3, r4, r5, r6, r7, r8 = r
+        wx, wy, wz = omw
+        obx = r0 * wx + r3 * wy + r6 * wz
+        oby = r1 * wx + r4 * wy + r7 * wz
+        obz = r2 * wx + r5 * wy + r8 * wz
+        ob = (obx, oby, obz)
+        vx, vy, vz = vel
         if n_steps > 0:
             inv_t = 1.0 / (n_steps * self.dt_s)
             vp = self._v_prev
-            acc = ((vel[0] - vp[0]) * inv_t, (vel[1] - vp[1]) * inv_t, (vel[2] - vp[2]) * inv_t)
+            ax, ay, az = (vx - vp[0]) * inv_t, (vy - vp[1]) * inv_t, (vz - vp[2]) * inv_t
+            acc = (ax, ay, az)
             op = self._omega_b_prev
-            tr.alpha_b = ((ob[0] - op[0]) * inv_t, (ob[1] - op[1]) * inv_t, (ob[2] - op[2]) * inv_t)
+            tr.alpha_b = ((obx - op[0]) * inv_t, (oby - op[1]) * inv_t, (obz - op[2]) * inv_t)
             # the attitude at the period's mean force-evaluation time (steps 0..n-1)
             f = (n_steps - 1) / (2.0 * n_steps)
             pw, px, py, pz = self._q_prev
             if pw * qw + px * qx + py * qy + pz * qz < 0.0:
                 pw, px, py, pz = -pw, -px, -py, -pz
-            mw = pw + f * (qw - pw)
-            mx = px + f * (qx - px)
-            my = py + f * (qy - py)
-            mz = pz + f * (qz - pz)
-            rm = _rot(mw, mx, my, mz) if f > 0.0 else _rot(pw, px, py, pz)
+            if f > 0.0:
+                pw = pw + f * (qw - pw)
+                px = px + f * (qx - px)
+                py = py + f * (qy - py)
+                pz = pz + f * (qz - pz)
+            m0, m1, m2, m3, m4, m5, m6, m7, m8 = _rot(pw, px, py, pz)
+            az += self._g  # a - g_W with g_W = (0, 0, -g)
+            tr.specific_force_b = (
+                m0 * ax + m3 * ay + m6 * az,
+                m1 * ax + m4 * ay + m7 * az,
+                m2 * ax + m5 * ay + m8 * az,
+            )
         else:
             acc = (0.0, 0.0, 0.0)
-            tr.alpha_b = (0.0, 0.0, 0.0)
-            rm = r
-        sx, sy, sz = acc[0], acc[1], acc[2] + g  # a - g_W with g_W = (0, 0, -g)
-        tr.specific_force_b = (
-            rm[0] * sx + rm[3] * sy + rm[6] * sz,
-            rm[1] * sx + rm[4] * sy + rm[7] * sz,
-            rm[2] * sx + rm[5] * sy + rm[8] * sz,
-        )
+            tr.alpha_b = acc
+            g = self._g
+            tr.specific_force_b = (
+                r0 * 0.0 + r3 * 0.0 + r6 * g,
+                r1 * 0.0 + r4 * 0.0 + r7 * g,
+                r2 * 0.0 + r5 * 0.0 + r8 * g,
+            )
+        q = (qw, qx, qy, qz)
         self._v_prev = vel
-        self._q_prev = (qw, qx, qy, qz)
+        self._q_prev = q
         self._omega_b_prev = ob
         tr.time_us = self.time_us
         tr.pos_w = pos
         tr.vel_w = vel
         tr.acc_w = acc
-        tr.quat_w_b = (qw, qx, qy, qz)
+        tr.quat_w_b = q
         tr.rot_w_b = r
         tr.omega_b = ob
         w = self._omega
-        tr.rotor_omega = (w[0], w[1], w[2], w[3])
-        tr.thrust_n = self._k_f * (w[0] * w[0] + w[1] * w[1] + w[2] * w[2] + w[3] * w[3])
+        tr.rotor_omega = w
+        w0, w1, w2, w3 = w
+        tr.thrust_n = self._k_f * (w0 * w0 + w1 * w1 + w2 * w2 + w3 * w3)
         alpha = joint[0]
         tr.joint_rad = alpha
         tr.joint_rate_rad_s = joint[1]
@@ -588,7 +602,7 @@ class Plant:
             pos,
             vel,
             r,
-            tr.quat_w_b,
+            q,
             tr.specific_force_b,
             ob,
         )
@@ -611,8 +625,7 @@ class Plant:
         # (bodyA, bodyB, linkIndexA, linkIndexB, physicsClientId) positionally, as in advance()
         cps = pb.getContactPoints(self._surface, self._body, -1, self._arm, self._client)
         if not cps:
-            tr.force_w = (0.0, 0.0, 0.0)
-            tr.force_e = (0.0, 0.0, 0.0)
+            tr.force_w = tr.force_e = _ZERO3
             tr.contact = 0
             return
         fx = fy = fz = px = py = pz = 0.0

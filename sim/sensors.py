@@ -62,6 +62,8 @@ class ImuModel:
         self._acc_rw = cfg.accel_bias_random_walk
         self._gyr_rw = cfg.gyro_bias_random_walk
         self._n = _Normal(rng, 12)
+        self._dt_s = math.nan  # the dt_s of the scale factors below (the same every tick)
+        self._ka = self._kg = self._sa = self._sg = 0.0
         if cfg.bias:
             ab = cfg.accel_turn_on_bias_max
             gb = cfg.gyro_turn_on_bias_max
@@ -82,9 +84,15 @@ class ImuModel:
         if not (self._noise_on or self._bias_on):
             return specific_force_frd, omega_frd
         r = self._n.row()
-        if self._bias_on:
+        if dt_s != self._dt_s:
+            self._dt_s = dt_s
             sq = math.sqrt(dt_s)
-            ka, kg = self._acc_rw * sq, self._gyr_rw * sq
+            self._ka, self._kg = self._acc_rw * sq, self._gyr_rw * sq
+            # a sample averaged over dt_s of white noise with density d has sigma d / sqrt(dt_s)
+            isq = 1.0 / math.sqrt(dt_s)
+            self._sa, self._sg = self._acc_nd * isq, self._gyr_nd * isq
+        if self._bias_on:
+            ka, kg = self._ka, self._kg
             ab[0] += ka * r[6]
             ab[1] += ka * r[7]
             ab[2] += ka * r[8]
@@ -92,9 +100,7 @@ class ImuModel:
             gb[1] += kg * r[10]
             gb[2] += kg * r[11]
         if self._noise_on:
-            # a sample averaged over dt_s of white noise with density d has sigma d / sqrt(dt_s)
-            isq = 1.0 / math.sqrt(dt_s)
-            sa, sg = self._acc_nd * isq, self._gyr_nd * isq
+            sa, sg = self._sa, self._sg
             acc = (
                 specific_force_frd[0] + ab[0] + sa * r[0],
                 specific_force_frd[1] + ab[1] + sa * r[1],
@@ -152,6 +158,7 @@ class _Schedule:
     def __init__(self, rate_hz: float) -> None:
         self.period_us = 1e6 / rate_hz if rate_hz > 0.0 else math.inf
         self.next_us = 0.0
+        self.reset()
 
     def due(self, t_us: int) -> bool:
         if self.period_us == math.inf:
@@ -165,7 +172,8 @@ class _Schedule:
         return False
 
     def reset(self) -> None:
-        self.next_us = 0.0
+        # a sensor that is off is never due: callers may skip due() while t < next_us
+        self.next_us = 0.0 if self.period_us != math.inf else math.inf
 
 
 class SensorSuite:
@@ -239,7 +247,10 @@ class SensorSuite:
             (specific_force_b[0], -specific_force_b[1], -specific_force_b[2]),
             (omega_b[0], -omega_b[1], -omega_b[2]),
         )
-        self.mag_updated = self._mag_sched.due(t_us)
+        # due() only when its own test (t + 1e-6 >= next_us) passes: most ticks call none
+        tf = t_us + 1e-6
+        sc = self._mag_sched
+        self.mag_updated = tf >= sc.next_us and sc.due(t_us)
         if self.mag_updated:
             r = rot_w_b
             mx, my, mz = self._mag_w
@@ -253,7 +264,8 @@ class SensorSuite:
                 self.mag_frd = (bx + s * n[0], -by + s * n[1], -bz + s * n[2])
             else:
                 self.mag_frd = (bx, -by, -bz)
-        self.baro_updated = self._baro_sched.due(t_us)
+        sc = self._baro_sched
+        self.baro_updated = tf >= sc.next_us and sc.due(t_us)
         if self.baro_updated:
             alt = self._world.home_alt_m + pos_w[2]
             p_pa = frames.isa_pressure_pa(alt)
@@ -262,13 +274,16 @@ class SensorSuite:
             self.baro = BaroSample(
                 p_pa * 0.01, frames.isa_altitude_m(p_pa), frames.isa_temperature_c(alt)
             )
-        self.gps_updated = self._gps_sched.due(t_us)
+        sc = self._gps_sched
+        self.gps_updated = tf >= sc.next_us and sc.due(t_us)
         if self.gps_updated:
             self.gps = self._gps(t_us, pos_w, vel_w)
-        self.mocap_updated = self._mocap_sched.due(t_us)
+        sc = self._mocap_sched
+        self.mocap_updated = tf >= sc.next_us and sc.due(t_us)
         if self.mocap_updated:
             self.mocap = self._mocap(t_us, pos_w, vel_w, rot_w_b, quat_w_b, omega_b)
-        self.joint_updated = self._joint_sched.due(t_us)
+        sc = self._joint_sched
+        self.joint_updated = tf >= sc.next_us and sc.due(t_us)
 
     def _gps(
         self, t_us: int, pos_w: tuple[float, float, float], vel_w: tuple[float, float, float]
