@@ -692,12 +692,17 @@ class Autopilot:
                     srv.status_text(text)
             ev.clear()
         relay = self.relay
-        for i, srv in enumerate(self.servers):
-            if relay and i == 0:
-                srv.pending.extend(relay)
-            if srv.tick(self.t_us) and i == 0:
-                imu_sent = True
-        relay.clear()
+        servers = self.servers
+        if servers:
+            t = self.t_us
+            first = servers[0]
+            if relay:
+                first.pending.extend(relay)
+            imu_sent = first.tick(t)
+            for srv in servers[1:]:
+                srv.tick(t)
+        if relay:
+            relay.clear()
         if imu_sent and self.lockstep_companion and self.companion_active:
             if self.companion_pipeline:
                 self._await_ms = self.t_ms  # waited for at the next HIGHRES_IMU tick

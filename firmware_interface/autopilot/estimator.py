@@ -131,16 +131,15 @@ class AttitudeEstimator:
         dx = 2.0 * (x * z - w * y)
         dy = 2.0 * (y * z + w * x)
         dz = w * w - x * x - y * y + z * z
+        # The first two rows of R_NED_FRD (row-major from q), computed once for the uses below.
+        r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+        r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
         ex = ey = ez = 0.0
         fx, fy, fz = accel_frd
-        # Integrate R f for the GPS-aided reference (row-major R from q).
+        # Integrate R f for the GPS-aided reference.
         sn = self.s_ned
-        sn[0] += (
-            (1 - 2 * (y * y + z * z)) * fx + 2 * (x * y - w * z) * fy + 2 * (x * z + w * y) * fz
-        ) * dt
-        sn[1] += (
-            2 * (x * y + w * z) * fx + (1 - 2 * (x * x + z * z)) * fy + 2 * (y * z - w * x) * fz
-        ) * dt
+        sn[0] += (r00 * fx + r01 * fy + r02 * fz) * dt
+        sn[1] += (r10 * fx + r11 * fy + r12 * fz) * dt
         sn[2] += (dx * fx + dy * fy + dz * fz) * dt
         fn = math.sqrt(fx * fx + fy * fy + fz * fz)
         rate2 = gx * gx + gy * gy + gz * gz
@@ -149,8 +148,6 @@ class AttitudeEstimator:
         if gps_aided:
             # World-frame tilt correction delta, into the body: omega_c = R^T delta.
             ddx, ddy = self.delta_ned
-            r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
-            r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
             ex = r00 * ddx + r10 * ddy
             ey = r01 * ddx + r11 * ddy
             ez = r02 * ddx + r12 * ddy
@@ -169,12 +166,8 @@ class AttitudeEstimator:
         if mag_frd is not None:
             bx, by, bz = mag_frd
             # Field in NED through the estimate; only its horizontal heading is used.
-            n_ = (
-                (1 - 2 * (y * y + z * z)) * bx + 2 * (x * y - w * z) * by + 2 * (x * z + w * y) * bz
-            )
-            e_ = (
-                2 * (x * y + w * z) * bx + (1 - 2 * (x * x + z * z)) * by + 2 * (y * z - w * x) * bz
-            )
+            n_ = r00 * bx + r01 * by + r02 * bz
+            e_ = r10 * bx + r11 * by + r12 * bz
             if n_ * n_ + e_ * e_ > 1e-8:
                 herr = _wrap_pi(math.atan2(e_, n_) - self.declination)
                 if not self.fast_align:

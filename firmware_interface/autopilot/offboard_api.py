@@ -317,6 +317,8 @@ class OffboardServer:
 
     def tick(self, t_us: int) -> bool:
         """Send this tick's due streams (HIGHRES_IMU last); True when HIGHRES_IMU went out."""
+        if t_us < self.streams._min_next and not self.pending:
+            return False  # the usual quiet tick, without the due() call
         due = self.streams.due(t_us)
         if not due and not self.pending:
             return False

@@ -195,9 +195,8 @@ class SimConnection:
             if info is None:
                 break
             extra, full = info
-            if crc16_mcrf4xx(extra, crc16_mcrf4xx(data[i + 1 : end])) != (
-                data[end] | (data[end + 1] << 8)
-            ):
+            # X.25 is a running CRC: over body + crc_extra in one call = body, then crc_extra
+            if crc16_mcrf4xx(data[i + 1 : end] + extra) != (data[end] | (data[end + 1] << 8)):
                 break
             payload = data[i + 10 : end]
             if plen < full:
@@ -217,7 +216,15 @@ class SimConnection:
 
     def _write(self, data: bytes) -> None:
         assert self.sock is not None
-        view = memoryview(data)
+        try:  # the usual case: the whole frame goes in one send (no memoryview, no loop)
+            n = self.sock.send(data)
+        except (BlockingIOError, InterruptedError):
+            n = 0  # nothing written: the loop below waits and retries
+        except OSError as exc:
+            raise SimClosedError(f"simulator connection failed: {exc}") from None
+        if n == len(data):
+            return
+        view = memoryview(data)[n:]
         while view:
             try:
                 n = self.sock.send(view)
