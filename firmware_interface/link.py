@@ -9,10 +9,13 @@ message classes and the `xxx_encode` builders, plus:
   `parse_char` once per message and its `_pack` rebuilds header objects and CRC accumulators per
   frame; the plant / autopilot / companion lockstep calls `send()` and `poll()` every 4 ms tick,
   so this module splits frames, checks CRC (fastcrc when installed) and signatures itself and
-  only uses pymavlink's per-class `struct.Struct` unpackers and constructors. The output is
-  byte-identical to pymavlink's packer and every valid frame decodes to the same message as
-  with pymavlink's robust parser (tests/unit/test_link_codec.py checks both for every message
-  of the dialect, signed and unsigned). Differences on bad input, both deliberate: after a bad
+  only uses pymavlink's per-class `struct.Struct` unpackers. Decoded messages are instances of
+  the pymavlink classes (a subclass per class that builds `_header` on first read and keeps
+  the class-wide constructor attributes on the class), filled by a generated builder in one
+  dict display instead of pymavlink's constructor chain. The output is byte-identical to
+  pymavlink's packer and every valid frame decodes to the same message as with pymavlink's
+  robust parser (tests/unit/test_link_codec.py checks both for every message of the dialect,
+  signed and unsigned, and the builder against the constructor). Differences on bad input, both deliberate: after a bad
   frame the scan resumes one byte after its marker (a garbled length cannot swallow the frames
   behind it), and a signed stream's timestamp only advances on a verified signature;
 * counters per link (`LinkCounters`) for every frame that was dropped and why, so bad input is
@@ -614,12 +617,40 @@ class _WireHeader:
 
 
 def _received_class(cls: type[MAVLinkMessage]) -> type[MAVLinkMessage]:
-    """A subclass of cls whose only difference is the lazily built `_header` (_WireHeader):
-    isinstance, methods, equality and every attribute are pymavlink's."""
-    sub = type(cls.__name__, (cls,), {"_header": _WireHeader(int(cls.id))})
+    """A subclass of cls for decoded messages: isinstance, methods, equality and every
+    attribute value are pymavlink's. Two differences in where the attributes live, both to
+    build each message with fewer dictionary entries: `_header` is built on first access
+    (_WireHeader), and the attributes pymavlink's constructor sets to the same value for every
+    message of the class (the unsigned defaults included) are class attributes here, so they
+    read the same and an assignment still lands in the instance."""
+    ns: dict[str, Any] = {
+        "_header": _WireHeader(int(cls.id)),
+        "_payload": None,
+        "_fieldnames": cls.fieldnames,
+        "_type": cls.msgname,
+        "_signed": False,
+        "_link_id": None,
+        "_instances": None,
+        "_instance_field": cls.instance_field,
+        "_instance_offset": cls.instance_offset,
+    }
+    sub = type(cls.__name__, (cls,), ns)
     sub.__module__ = cls.__module__
     sub.__qualname__ = cls.__qualname__
     return sub
+
+
+#: Attributes of a decoded message that live on its class (see _received_class).
+_CLASS_LEVEL = (
+    "_payload",
+    "_fieldnames",
+    "_type",
+    "_signed",
+    "_link_id",
+    "_instances",
+    "_instance_field",
+    "_instance_offset",
+)
 
 
 class _DecodePlan:
@@ -710,22 +741,10 @@ class _DecodePlan:
 
     def _fast_builder(self, slow: _Builder) -> _Builder | None:
         cls = self.cls
-        # The constructor's attributes: the base class's, then the class's (fieldnames,
-        # instance field / offset), then one per field; strings keep their raw bytes in
-        # _<name>_raw and a NUL-cut ASCII str in <name>, as pymavlink's __init__ does.
-        items = [
-            "'_wire': hd",
-            "'_payload': None",
-            "'_msgbuf': msgbuf",
-            "'_crc': crc",
-            "'_fieldnames': fieldnames",
-            "'_type': msgname",
-            "'_signed': signed",
-            "'_link_id': link_id",
-            "'_instances': None",
-            "'_instance_field': instance_field",
-            "'_instance_offset': instance_offset",
-        ]
+        # The constructor's per-message attributes (the rest are class attributes of
+        # _received_class), then one per field; strings keep their raw bytes in _<name>_raw
+        # and a NUL-cut ASCII str in <name>, as pymavlink's __init__ does.
+        items = ["'_wire': hd", "'_msgbuf': msgbuf", "'_crc': crc"]
         for k, (name, arg, (_, length, is_str)) in enumerate(
             zip(cls.fieldnames, self._args(), self.fields, strict=True)
         ):
@@ -736,20 +755,16 @@ class _DecodePlan:
                 items.append(f"'{name}': s{k}.split(b'\\x00', 1)[0].decode('ascii', 'replace')")
             else:
                 items.append(f"'{name}': {arg}")
-        namespace: dict[str, Any] = {
-            "new": object.__new__,
-            "cls": _received_class(cls),
-            "msgname": cls.msgname,
-            "fieldnames": cls.fieldnames,
-            "instance_field": cls.instance_field,
-            "instance_offset": cls.instance_offset,
-        }
+        namespace: dict[str, Any] = {"new": object.__new__, "cls": _received_class(cls)}
         # Source built only from the generated class's field names (checked identifiers) and
         # integers: no external input.
         exec(
             "def build(t, hd, crc, msgbuf, signed, link_id):\n"
             "    m = new(cls)\n"
             f"    m.__dict__ = {{{', '.join(items)}}}\n"
+            "    if signed:\n"
+            "        m._signed = True\n"
+            "        m._link_id = link_id\n"
             "    return m\n",
             namespace,
         )
@@ -762,12 +777,21 @@ class _DecodePlan:
                 try:
                     a = fast(t, hd, 0x1234, b"probe", signed, link_id)
                     b = slow(t, hd, 0x1234, b"probe", signed, link_id)
-                    same_header = vars(a._header) == vars(b._header)
+                    if not _same_message(a, b):
+                        return None
                 except Exception:
                     return None
-                if not same_header or vars(a) != {**vars(b), "_header": a._header}:
-                    return None
         return fast
+
+
+def _same_message(a: MAVLinkMessage, b: MAVLinkMessage) -> bool:
+    """a (fast builder) reads as b (constructor) attribute for attribute, header included."""
+    if vars(a._header) != vars(b._header):
+        return False
+    va, vb = vars(a), vars(b)
+    if not va.keys() <= vb.keys() or not vb.keys() <= va.keys() | set(_CLASS_LEVEL):
+        return False
+    return all(k == "_header" or getattr(a, k) == v for k, v in vb.items())
 
 
 class _PackPlan:

@@ -146,7 +146,8 @@ def test_decode_agrees_with_pymavlink_for_every_message(signed: bool) -> None:
 @pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "signed"])
 def test_fast_builder_makes_the_constructor_object_for_every_message(signed: bool) -> None:
     """The generated builder fills the instance dict in one go; after `_header` is first read
-    (it is built lazily) every attribute equals the one pymavlink's constructor path makes."""
+    (it is built lazily) every attribute reads as the one pymavlink's constructor path makes
+    (floats are random, never NaN, so == is exact)."""
     rng = np.random.default_rng(6)
     cfg = SigningConfig(KEY, link_id=5) if signed else None
     tx = Link("udpout:127.0.0.1:9", source_system=9, source_component=8, signing=cfg)
@@ -168,10 +169,15 @@ def test_fast_builder_makes_the_constructor_object_for_every_message(signed: boo
             assert "_wire" in vars(got)  # the header is not built before it is read
             assert vars(got._header) == vars(want._header), cls.msgname
             assert "_wire" not in vars(got)
-            assert vars(got).keys() == vars(want).keys(), cls.msgname
+            # Per-message attributes in the instance, the class-wide ones on the class.
+            assert vars(got).keys() <= vars(want).keys(), cls.msgname
+            assert vars(want).keys() - vars(got).keys() <= set(link_mod._CLASS_LEVEL)
+            if signed:
+                assert vars(got)["_signed"] is True and "_link_id" in vars(got)
             for k, v in vars(want).items():
                 if k != "_header":
-                    assert vars(got)[k] == v or (v != v and vars(got)[k] != vars(got)[k]), k
+                    assert getattr(got, k) == v, (cls.msgname, k)
+                    assert type(getattr(got, k)) is type(v), (cls.msgname, k)
             assert got == want and want == got
             got._header = mavlink2.MAVLink_header(cls.id)  # plain attribute once built
             assert got.get_srcSystem() == 0
