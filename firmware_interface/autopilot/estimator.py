@@ -45,8 +45,13 @@ _FLIGHT_BIAS_TAU_S = 4.0
 _GYRO_BIAS_MAX = 0.05  # rad/s: bound of the bias estimate (turn-on bias is below 8.7e-3)
 
 
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+_RATE_GATE2 = _RATE_GATE_RAD_S * _RATE_GATE_RAD_S
+
+
 def _wrap_pi(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+    return (a + _PI) % _TWO_PI - _PI
 
 
 class AttitudeEstimator:
@@ -119,10 +124,12 @@ class AttitudeEstimator:
             self.initialize(accel_frd, mag_frd)
             return
         w, x, y, z = self.q
-        gx = gyro_frd[0] - self.bias[0]
-        gy = gyro_frd[1] - self.bias[1]
-        gz = gyro_frd[2] - self.bias[2]
-        if self.fast_align:
+        b = self.bias
+        gx = gyro_frd[0] - b[0]
+        gy = gyro_frd[1] - b[1]
+        gz = gyro_frd[2] - b[2]
+        fast_align = self.fast_align
+        if fast_align:
             kp, ki = _ALIGN_KP, _ALIGN_KI
             self.align_time_s += dt
         else:
@@ -144,20 +151,18 @@ class AttitudeEstimator:
         fn = math.sqrt(fx * fx + fy * fy + fz * fz)
         rate2 = gx * gx + gy * gy + gz * gz
         # On the ground before arming the vehicle is at rest: gravity is the better reference.
-        gps_aided = not self.fast_align and self.t_us <= self.gps_aided_until_us
+        gps_aided = not fast_align and self.t_us <= self.gps_aided_until_us
         if gps_aided:
             # World-frame tilt correction delta, into the body: omega_c = R^T delta.
             ddx, ddy = self.delta_ned
             ex = r00 * ddx + r10 * ddy
             ey = r01 * ddx + r11 * ddy
             ez = r02 * ddx + r12 * ddy
-        self.acc_used = (
-            not gps_aided
-            and fn > 0.0
-            and abs(fn - self.g) < _ACC_GATE_FRAC * self.g
-            and rate2 < _RATE_GATE_RAD_S * _RATE_GATE_RAD_S
+        g = self.g
+        acc_used = self.acc_used = (
+            not gps_aided and fn > 0.0 and abs(fn - g) < _ACC_GATE_FRAC * g and rate2 < _RATE_GATE2
         )
-        if self.acc_used:
+        if acc_used:
             # Measured down = -f / |f|; correction e = v_meas x v_est moves the estimate to it.
             mx_, my_, mz_ = -fx / fn, -fy / fn, -fz / fn
             ex = my_ * dz - mz_ * dy
@@ -169,8 +174,9 @@ class AttitudeEstimator:
             n_ = r00 * bx + r01 * by + r02 * bz
             e_ = r10 * bx + r11 * by + r12 * bz
             if n_ * n_ + e_ * e_ > 1e-8:
-                herr = _wrap_pi(math.atan2(e_, n_) - self.declination)
-                if not self.fast_align:
+                # _wrap_pi written out (a call less per magnetometer sample)
+                herr = (math.atan2(e_, n_) - self.declination + _PI) % _TWO_PI - _PI
+                if not fast_align:
                     # In flight a tilt error of d leaks d tan(inclination) (~2 d here) into the
                     # magnetic heading; the gyro (its bias calibrated at rest) holds yaw better
                     # over a flight, so the magnetometer only trims it slowly.
@@ -180,7 +186,6 @@ class AttitudeEstimator:
                 ey -= herr * dy
                 ez -= herr * dz
         if ki > 0.0:
-            b = self.bias
             kd = ki * dt
             b0, b1, b2 = b[0] - kd * ex, b[1] - kd * ey, b[2] - kd * ez
             # clamp written out: min/max builtins cost more than the arithmetic here
