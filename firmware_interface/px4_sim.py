@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import binascii
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntFlag
 from typing import Any, NamedTuple
@@ -184,6 +185,32 @@ _HDR_V2 = struct.Struct("<BBBBBBBHB")
 _HDR_V2_NO_MAGIC = struct.Struct("<BBBBBBHB")  # the same header after the magic byte
 
 
+_Framer = Callable[["MavlinkPacker", bytes], bytes]
+#: One framer per message id, made on first use.
+_FRAMERS: dict[int, _Framer] = {}
+
+
+def _framer(layout: _Layout) -> _Framer:
+    """`frame(packer, payload)` for one message: hot (every plant tick, both ends), so the
+    message id bytes, the CRC-extra byte and the functions are bound once here; rstrip (in C)
+    only when the last byte is zero; the header packed without the magic byte."""
+    msgid = layout.msgid
+    id_lo, id_hi = msgid & 0xFFFF, msgid >> 16
+    extra = bytes((layout.crc_extra,))
+    head = _HDR_V2_NO_MAGIC.pack
+    crc = _crc
+
+    def frame(pk: MavlinkPacker, payload: bytes) -> bytes:
+        if not payload[-1]:  # else nothing to truncate (HIL_ACTUATOR_CONTROLS: mode is last)
+            payload = payload.rstrip(b"\x00") or b"\x00"  # at least one byte stays
+        seq = pk.seq
+        pk.seq = (seq + 1) & 0xFF
+        body = head(len(payload), 0, 0, seq, pk.sysid, pk.compid, id_lo, id_hi) + payload
+        return b"\xfd" + body + crc(extra, crc(body, 0xFFFF)).to_bytes(2, "little")
+
+    return frame
+
+
 class MavlinkPacker:
     """MAVLink 2 frames from one (sysid, compid), with one running sequence number."""
 
@@ -194,25 +221,11 @@ class MavlinkPacker:
 
     # -- the generic path (any common-dialect message) --
     def frame(self, layout: _Layout, payload: bytes) -> bytes:
-        """Frame one payload (full length): MAVLink 2 trailing-zero truncation, header, CRC.
-
-        Hot (every plant tick, both ends): rstrip in C instead of a byte loop, the header
-        packed without the magic byte, the CRC-extra byte cached per message id."""
-        if not payload[-1]:  # else nothing to truncate (HIL_ACTUATOR_CONTROLS: mode is last)
-            payload = payload.rstrip(b"\x00") or b"\x00"  # at least one byte stays
-        msgid = layout.msgid
-        seq = self.seq
-        self.seq = (seq + 1) & 0xFF
-        body = (
-            _HDR_V2_NO_MAGIC.pack(
-                len(payload), 0, 0, seq, self.sysid, self.compid, msgid & 0xFFFF, msgid >> 16
-            )
-            + payload
-        )
-        extra = _CRC_EXTRA_BYTES.get(msgid)
-        if extra is None:
-            extra = _CRC_EXTRA_BYTES[msgid] = bytes((layout.crc_extra,))
-        return b"\xfd" + body + _crc(extra, _crc(body, 0xFFFF)).to_bytes(2, "little")
+        """Frame one payload (full length): MAVLink 2 trailing-zero truncation, header, CRC."""
+        framer = _FRAMERS.get(layout.msgid)
+        if framer is None:
+            framer = _FRAMERS[layout.msgid] = _framer(layout)
+        return framer(self, payload)
 
     def pack(self, name: str, **fields: Any) -> bytes:
         """Any message by its MAVLink name; missing fields are zero, arrays given as sequences."""
@@ -266,7 +279,7 @@ class MavlinkPacker:
             fields_updated,
             sensor_id,
         )
-        return self.frame(_L_SENSOR, payload)
+        return _FRAME_SENSOR(self, payload)
 
     def hil_gps(
         self,
@@ -301,7 +314,7 @@ class MavlinkPacker:
             gps_id,
             yaw_cdeg,
         )
-        return self.frame(_L_GPS, payload)
+        return _FRAME_GPS(self, payload)
 
     def hil_state_quaternion(
         self,
@@ -337,7 +350,7 @@ class MavlinkPacker:
             acc_frd_mg[1],
             acc_frd_mg[2],
         )
-        return self.frame(_L_STATE_Q, payload)
+        return _FRAME_STATE_Q(self, payload)
 
     def hil_actuator_controls(
         self, time_usec: int, controls: tuple[float, ...] | list[float], mode: int, flags: int
@@ -345,10 +358,10 @@ class MavlinkPacker:
         if len(controls) != 16:
             raise ValueError(f"HIL_ACTUATOR_CONTROLS needs 16 controls, got {len(controls)}")
         payload = _L_ACT.struct.pack(time_usec, flags, *controls, mode)
-        return self.frame(_L_ACT, payload)
+        return _FRAME_ACT(self, payload)
 
     def named_value_float(self, time_boot_ms: int, name: bytes, value: float) -> bytes:
-        return self.frame(_L_NVF, _L_NVF.struct.pack(time_boot_ms, value, name))
+        return _FRAME_NVF(self, _NVF_PACK(time_boot_ms, value, name))
 
     def command_ack(
         self, command: int, result: int, target_system: int = 0, target_component: int = 0
@@ -392,6 +405,13 @@ class MavlinkPacker:
             mavlink_version=3,
         )
 
+
+_FRAME_SENSOR = _FRAMERS[_L_SENSOR.msgid] = _framer(_L_SENSOR)
+_FRAME_GPS = _FRAMERS[_L_GPS.msgid] = _framer(_L_GPS)
+_FRAME_STATE_Q = _FRAMERS[_L_STATE_Q.msgid] = _framer(_L_STATE_Q)
+_FRAME_ACT = _FRAMERS[_L_ACT.msgid] = _framer(_L_ACT)
+_FRAME_NVF = _FRAMERS[_L_NVF.msgid] = _framer(_L_NVF)
+_NVF_PACK = _L_NVF.struct.pack
 
 _FIELD_CHARS: dict[int, dict[str, str]] = {}
 
