@@ -139,21 +139,6 @@ class TruthRecorder:
         if self._next_us <= t:
             self._next_us = t + self._period_us
         tr = plant.truth
-        values: tuple[float | Sequence[float], ...] = (
-            tr.pos_w,
-            tr.vel_w,
-            tr.acc_w,
-            tr.quat_w_b,
-            tr.omega_b,
-            tr.roll_rad,
-            tr.joint_rad,
-            tr.rotor_omega,
-            tr.thrust_n,
-            tr.force_w,
-            tr.force_e,
-            tr.contact,
-            tr.contact_point_w,
-        )
         # One %-format of all 13 lines instead of 13 records through log_many (~65 -> ~15 us
         # a call at 50 Hz); anything unusual (NaN, a numpy scalar) takes log_many's path.
         try:
@@ -177,6 +162,21 @@ class TruthRecorder:
         if text and text.count("n") == self._n_count:
             self.tap.write_lines(t, text.replace("@", str(t)), len(_TRUTH_LAYOUT))
             return
+        values: tuple[float | Sequence[float], ...] = (
+            tr.pos_w,
+            tr.vel_w,
+            tr.acc_w,
+            tr.quat_w_b,
+            tr.omega_b,
+            tr.roll_rad,
+            tr.joint_rad,
+            tr.rotor_omega,
+            tr.thrust_n,
+            tr.force_w,
+            tr.force_e,
+            tr.contact,
+            tr.contact_point_w,
+        )
         self.tap.log_many(
             t, ((path, v) for (path, _n), v in zip(_TRUTH_LAYOUT, values, strict=True))
         )
