@@ -61,6 +61,10 @@ _FAST: dict[int, tuple[bytes, int]] = {
 }
 
 
+_PAD = [bytes(k) for k in range(256)]  # zero padding by length (a payload is < 256 bytes)
+_new_tuple = tuple.__new__
+
+
 class SimConnectError(ConnectionError):
     """The plant's TCP server did not accept a connection in time."""
 
@@ -200,8 +204,9 @@ class SimConnection:
                 break
             payload = data[i + 10 : end]
             if plen < full:
-                payload += bytes(full - plen)
-            out.append(Frame(msgid, data[i + 5], data[i + 6], payload))
+                payload += _PAD[full - plen]  # MAVLink 2 trailing-zero truncation undone
+            # tuple.__new__: the named tuple's generated __new__ is a Python-level call
+            out.append(_new_tuple(Frame, (msgid, data[i + 5], data[i + 6], payload)))
             i = end + 2
         if i < n:
             if n - i < 12 and data[i] == 0xFD:
