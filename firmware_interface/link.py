@@ -795,11 +795,13 @@ def _same_message(a: MAVLinkMessage, b: MAVLinkMessage) -> bool:
 
 
 class _PackPlan:
-    __slots__ = ("crc_extra", "msgid", "pack_fields", "size")
+    __slots__ = ("crc_extra", "id_hi", "id_lo", "msgid", "pack_fields", "size")
 
     def __init__(self, msg: MAVLinkMessage) -> None:
         cls = type(msg)
         self.msgid = int(cls.id)
+        self.id_lo = self.msgid & 0xFFFF  # the header's id as _HDR9 packs it
+        self.id_hi = self.msgid >> 16
         self.crc_extra = bytes([cls.crc_extra])
         self.size = cls.unpacker.size
         ftype = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
@@ -810,6 +812,11 @@ class _PackPlan:
             if ftype[name] == "char" and alen > 0 and hasattr(msg, f"_{name}_raw"):
                 # pymavlink keeps the raw bytes of strings in _<name>_raw and packs those.
                 args.append(f"m._{name}_raw")
+            elif alen >= 16 and ftype[name] != "char":
+                # The first alen elements, as pymavlink's pack takes them one by one (a short
+                # array is an error: struct.error for the argument count, raised as LinkError).
+                # One slice beats alen subscripts from about 16 elements (a star call costs).
+                args.append(f"*m.{name}[:{alen}]")
             elif alen > 0 and ftype[name] != "char":
                 # Element by element, as pymavlink's pack does (a short array is an error).
                 args.extend(f"m.{name}[{k}]" for k in range(alen))
@@ -994,27 +1001,28 @@ class Link:
         if plan is None:
             plan = _PACK_PLANS[cls] = _PackPlan(msg)
         payload = plan.payload(msg)
-        # MAVLink 2 truncates trailing zero bytes of the payload (at least one byte stays).
-        plen = len(payload.rstrip(b"\x00")) or 1
-        if plen < len(payload):
-            payload = payload[:plen]
+        if not payload[-1]:
+            # MAVLink 2 truncates trailing zero bytes of the payload (at least one byte stays).
+            payload = payload.rstrip(b"\x00") or b"\x00"
         mav = self.mav
         seq = mav.seq
         mav.seq = (seq + 1) & 0xFF
-        msgid = plan.msgid
         signed = mav.signing.sign_outgoing
-        head = _HDR9.pack(
-            plen,
-            _IFLAG_SIGNED if signed else 0,
-            0,
-            seq,
-            mav.srcSystem,
-            mav.srcComponent,
-            msgid & 0xFFFF,
-            msgid >> 16,
+        body = (
+            _HDR9.pack(
+                len(payload),
+                _IFLAG_SIGNED if signed else 0,
+                0,
+                seq,
+                mav.srcSystem,
+                mav.srcComponent,
+                plan.id_lo,
+                plan.id_hi,
+            )
+            + payload
         )
-        crc = _mcrf4xx(plan.crc_extra, _mcrf4xx(head + payload, 0xFFFF))
-        frame = b"\xfd" + head + payload + crc.to_bytes(2, "little")
+        crc = _mcrf4xx(plan.crc_extra, _mcrf4xx(body, 0xFFFF))
+        frame = b"\xfd" + body + crc.to_bytes(2, "little")
         if signed:
             ts = self._signing_timestamp()
             tail = bytes((mav.signing.link_id,)) + ts.to_bytes(6, "little")

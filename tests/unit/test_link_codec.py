@@ -391,3 +391,26 @@ def test_bad_field_values_are_typed_errors(pair: tuple[Link, Link]) -> None:
         tx.encode(overflow)
     seq = tx.mav.seq
     assert tx.encode(tx.mav.heartbeat_encode(2, 12, 1, 0, 4))[4] == seq  # no seq was used up
+
+
+@pytest.mark.parametrize("alen", [4, 16, 32])
+def test_encode_arrays_like_pymavlink_long_numpy_and_short(
+    pair: tuple[Link, Link], alen: int
+) -> None:
+    """Arrays are packed by subscripts (short ones) or one slice (16+ elements): both take the
+    first alen elements of a list, tuple or numpy array as pymavlink does, and a short array is
+    a LinkError either way."""
+    tx, _ = pair
+    ref = mavlink2.MAVLink(None, 1, 1)
+    make = {
+        4: lambda a: mavlink2.MAVLink_attitude_quaternion_message(1, 1.0, 0, 0, 0, 0, 0, 0, a),
+        16: lambda a: mavlink2.MAVLink_hil_actuator_controls_message(1, a, 129, 1),
+        32: lambda a: mavlink2.MAVLink_actuator_output_status_message(1, 4, a),
+    }[alen]
+    values = [0.25 * k for k in range(alen)]
+    for arr in ([*values, 9.0, 9.0], tuple(values), np.array(values)):
+        msg = make(arr)
+        ref.seq = tx.mav.seq
+        assert tx.encode(msg) == msg.pack(ref)
+    with pytest.raises(LinkError, match="cannot pack"):
+        tx.encode(make(values[:-1]))
