@@ -205,6 +205,7 @@ class Plant:
         self._last_n = 0  # the last advance's step count and how many times in a row
         self._same_n = 0
         self._servo_target = math.nan
+        self._servo_cmd = math.nan  # the command whose target that is (none)
         if self._internal:
             self._configure_engine(self.substeps if self._exact(self.substeps) else 1)
         self._idle = False
@@ -241,6 +242,7 @@ class Plant:
         pb.resetJointState(self._body, self._arm, float(joint_rad), 0.0, physicsClientId=cid)
         self._wake()
         self._servo_target = math.nan
+        self._servo_cmd = math.nan  # the command whose target that is (none)
         self.set_servo(joint_rad / self._servo_range)
         if rotor_omega is not None:
             w0, w1, w2, w3 = (float(c) for c in rotor_omega)
@@ -284,18 +286,22 @@ class Plant:
     def set_motors(self, motor_cmd: Sequence[float]) -> None:
         """Commands c in [0, 1], PX4 order; omega = omega_min + c (omega_max - omega_min), c <= 0 stops."""
         lo, hi = self._omega_min, self._omega_max
-        t = self._omega_target
-        for i in range(4):
-            c = motor_cmd[i]
-            if not c > 0.0:  # also NaN: a disarmed or broken command stops the rotor
-                t[i] = 0.0
-            elif c >= 1.0:
-                t[i] = hi
-            else:
-                t[i] = lo + c * (hi - lo)
+        span = hi - lo
+        # not c > 0 is also NaN: a disarmed or broken command stops the rotor (written out for
+        # the four rotors: this runs every tick)
+        c0, c1, c2, c3 = motor_cmd[0], motor_cmd[1], motor_cmd[2], motor_cmd[3]
+        self._omega_target = [
+            0.0 if not c0 > 0.0 else (hi if c0 >= 1.0 else lo + c0 * span),
+            0.0 if not c1 > 0.0 else (hi if c1 >= 1.0 else lo + c1 * span),
+            0.0 if not c2 > 0.0 else (hi if c2 >= 1.0 else lo + c2 * span),
+            0.0 if not c3 > 0.0 else (hi if c3 >= 1.0 else lo + c3 * span),
+        ]
 
     def set_servo(self, servo_cmd: float) -> None:
         """Servo command in [-1, 1] -> alpha target = cmd * servo_range, clamped to the joint limits."""
+        if servo_cmd == self._servo_cmd:
+            return  # the same command as the last (most ticks): the same target, nothing to do
+        self._servo_cmd = servo_cmd
         c = servo_cmd if servo_cmd == servo_cmd else 0.0
         c = -1.0 if c < -1.0 else (1.0 if c > 1.0 else c)
         target = min(self._alpha_max, max(self._alpha_min, c * self._servo_range))
@@ -389,15 +395,6 @@ class Plant:
         """Advance n physics steps with the current commands, then update truth and sensors."""
         if n_steps < 1:
             raise ValueError(f"advance needs at least one physics step, got {n_steps}")
-        cid = self._client
-        body = self._body
-        apply_force = pb.applyExternalForce
-        apply_torque = pb.applyExternalTorque
-        step_sim = pb.stepSimulation
-        link_frame = pb.LINK_FRAME
-        origin = (0.0, 0.0, 0.0)
-        kf = self._k_f
-        a_up, a_dn = self._a_up, self._a_down
         w0, w1, w2, w3 = self._omega
         t0, t1, t2, t3 = self._omega_target
         idle = (
@@ -409,7 +406,6 @@ class Plant:
             # stopped rotors: no rotor wrench (k_f * 1e-3^2 would be 1e-11 N), only drag
             w0 = w1 = w2 = w3 = 0.0
             self._omega = (0.0, 0.0, 0.0, 0.0)
-        x0, y0, x1, y1, x2, y2, x3, y3, s0, s1, s2, s3 = self._geom
         fx = fy = fzd = 0.0
         if self._drag > 0.0:
             # linear drag from the last truth (held over the period): R^T (-c v_W)
@@ -433,11 +429,16 @@ class Plant:
                 k = n_steps
             elif self._engine_n != 1:
                 self._configure_engine(1)
+        # (the engine's functions and the rotor geometry are fetched below for the path that uses
+        # them: the held path, every tick in flight, needs none of them here)
+        cid = self._client
         if idle:
             for _ in range(n_steps // k):
                 if fx or fy or fzd:
-                    apply_force(body, -1, (fx, fy, fzd), origin, link_frame, cid)
-                step_sim(cid)
+                    pb.applyExternalForce(
+                        self._body, -1, (fx, fy, fzd), (0.0, 0.0, 0.0), pb.LINK_FRAME, cid
+                    )
+                pb.stepSimulation(cid)
             self.steps += n_steps
             self.time_us = self.steps * self.dt_us
             self._update_truth(n_steps)
@@ -445,6 +446,15 @@ class Plant:
         if k > 1:
             self._advance_held(n_steps, fx, fy, fzd)
             return
+        body = self._body
+        apply_force = pb.applyExternalForce
+        apply_torque = pb.applyExternalTorque
+        step_sim = pb.stepSimulation
+        link_frame = pb.LINK_FRAME
+        origin = (0.0, 0.0, 0.0)
+        kf = self._k_f
+        a_up, a_dn = self._a_up, self._a_down
+        x0, y0, x1, y1, x2, y2, x3, y3, s0, s1, s2, s3 = self._geom
         # physicsClientId passed positionally in this loop (cid is the client id): keyword
         # parsing costs ~0.4 us a call and this loop makes three calls per physics step
         for _ in range(n_steps):
