@@ -5,7 +5,8 @@
                                           [--per-step]
 
 - plant (air): hovering in free air; one tick = 4 physics substeps + sensors + truth + the PX4
-  tick encoding (HIL_SENSOR and what else is due), as the bridge does it;
+  tick encoding (HIL_SENSOR and what else is due; HIL_STATE_QUATERNION at udt-autopilot's
+  interval), as the bridge does it;
 - plant (ground): resting on the ground (box-plane contact makes the solver work);
 - plant (contact): holding a pose against the surface (the tool-tip contact), with the
   test-support hold controller's cost subtracted;
@@ -34,6 +35,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from firmware_interface.autopilot.sim_side import HIL_STATE_INTERVAL_US
 from firmware_interface.px4_sim import (
     HIL_ACTUATOR_CONTROLS_LOCKSTEP,
     FrameParser,
@@ -57,7 +59,8 @@ def _plant(case: int) -> tuple[Any, Any, Any]:
     s = _scenario(case)
     plant = Plant(s, np.random.default_rng(s.run.seed))
     enc = Px4Encoder(plant, MavlinkPacker(1, 200))
-    enc.set_state_interval(5000)
+    # HIL_STATE_QUATERNION at the interval udt-autopilot asks for (the stack's load)
+    enc.set_state_interval(HIL_STATE_INTERVAL_US)
     return s, plant, enc
 
 
