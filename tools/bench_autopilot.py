@@ -10,15 +10,18 @@ autopilot asks the plant for (``sim_side.HIL_STATE_INTERVAL_US``), the onboard l
 streams the companion asks for (``udt_sitl.offboard``: ATTITUDE_QUATERNION, LOCAL_POSITION_NED,
 ACTUATOR_OUTPUT_STATUS, HIGHRES_IMU at its control rate, ATTITUDE, GLOBAL_POSITION_INT,
 ATTITUDE_TARGET, ODOMETRY off) and a GCS link at PX4's lighter rates, as the launcher attaches
-one. Reports CPU microseconds (process time, less disturbed by other load) per tick.
+one, and the autopilot's record file written (unless --no-record). Reports CPU microseconds
+(process time, less disturbed by other load) per tick.
 
-    .venv/bin/python tools/bench_autopilot.py [--seconds 20] [--profile]
+    .venv/bin/python tools/bench_autopilot.py [--seconds 20] [--profile] [--no-record]
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
+import tempfile
 import time
 
 from pymavlink.dialects.v20 import common as mav
@@ -98,10 +101,10 @@ def record_flight(seconds: float) -> tuple[list[list[bytes]], Autopilot]:
     return ticks, ap
 
 
-def bench(ticks: list[list[bytes]], profile: bool) -> None:
+def bench(ticks: list[list[bytes]], profile: bool, record_to: str | None = None) -> None:
     sc = load_case(3)
     sink = Link("udpin:127.0.0.1:0")
-    ap = Autopilot(sc)
+    ap = Autopilot(sc, record_to=record_to)
     srv = ap.attach(Link(f"udpout:127.0.0.1:{sink.local_address[1]}", name="offboard"), "offboard")
     gcs_sink = Link("udpin:127.0.0.1:0")
     gcs = ap.attach(
@@ -142,6 +145,7 @@ def bench(ticks: list[list[bytes]], profile: bool) -> None:
             gcs_sink.poll(0.0)
             t_sink += time.process_time() - t1
     dt = time.process_time() - t0 - t_sink
+    ap.tap.close()
     if prof is not None:
         prof.stop()
         print(prof.output_text(unicode=False, color=False, show_all=False))
@@ -159,9 +163,16 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="sim seconds to feed")
     ap.add_argument("--profile", action="store_true", help="pyinstrument profile of the loop")
+    ap.add_argument(
+        "--no-record", action="store_true", help="without the autopilot's record file (tap)"
+    )
     args = ap.parse_args()
     ticks, _ = record_flight(args.seconds)
-    bench(ticks, args.profile)
+    if args.no_record:
+        bench(ticks, args.profile)
+        return
+    with tempfile.TemporaryDirectory() as d:  # the records, as the launcher has them written
+        bench(ticks, args.profile, os.path.join(d, "autopilot.jsonl"))
 
 
 if __name__ == "__main__":

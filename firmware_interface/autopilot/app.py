@@ -38,10 +38,10 @@ from firmware_interface.autopilot.estimator import (
 )
 from firmware_interface.autopilot.mixer import Mixer
 from firmware_interface.autopilot.offboard_api import (
-    _W_NAMED_VALUE_FLOAT,
     GCS_RATES_HZ,
     M_HIGHRES_IMU,
     ONBOARD_RATES_HZ,
+    W_NAMED_VALUE_FLOAT,
     OffboardServer,
 )
 from firmware_interface.autopilot.params import AutopilotParams
@@ -327,7 +327,7 @@ class Autopilot:
             if name.split(b"\x00", 1)[0] == _ARM_JOINT:
                 self.arm_joint_rad = value
                 # relayed as the flat wire tuple of NAMED_VALUE_FLOAT (offboard_api frames it)
-                self.relay.append((_W_NAMED_VALUE_FLOAT, (self.t_ms, value, _ARM_JOINT)))
+                self.relay.append((W_NAMED_VALUE_FLOAT, (self.t_ms, value, _ARM_JOINT)))
         elif mid == _MSG_ODOMETRY:
             m = decode(f).fields
             self.pos.mocap(
@@ -371,13 +371,15 @@ class Autopilot:
             self.err_n += 1
         tap = self.tap
         if tap.enabled:  # at the truth's rate (HIL_STATE_INTERVAL_US), stamped with its tick
-            tap.log_many(
-                self.t_us,
-                (
-                    ("autopilot/est/att_err_deg", math.degrees(ang)),
-                    ("autopilot/est/pos_err_m", math.sqrt(e2)),
-                ),
-            )
+            t = self.t_us
+            err = (math.degrees(ang), math.sqrt(e2))
+            lines = _tap_lines(_TRUTH_LINES, t, err)
+            if lines is not None:
+                tap.write_lines(t, lines, 2)
+            else:
+                tap.log_many(
+                    t, (("autopilot/est/att_err_deg", err[0]), ("autopilot/est/pos_err_m", err[1]))
+                )
 
     @property
     def last_sensor(self) -> HilSensor | None:
@@ -591,16 +593,27 @@ class Autopilot:
             return
         pp = self.pos.pos
         q = self.att.q
-        tap.log_many(  # the lines of five log calls, without a dict and json.dumps each
-            t,
-            (
-                ("autopilot/armed", 1 if self.commander.armed else 0),
-                ("autopilot/est/pos_w", (pp[0], -pp[1], -pp[2])),
-                ("autopilot/est/quat_w_b", (q[0], q[1], -q[2], -q[3])),
-                ("autopilot/motors", tuple(self.motors)),
-                ("autopilot/thrust_u", self.thrust_u),
-            ),
+        m = self.motors
+        armed = 1 if self.commander.armed else 0
+        p0, p1, p2 = pp[0], -pp[1], -pp[2]
+        q0, q1, q2, q3 = q[0], q[1], -q[2], -q[3]
+        u = self.thrust_u
+        lines = _tap_lines(
+            _RECORD_LINES, t, (p0, p1, p2, q0, q1, q2, q3, m[0], m[1], m[2], m[3], u), armed
         )
+        if lines is not None:
+            tap.write_lines(t, lines, 5)
+        else:  # a non-finite value: Tap's general path writes it as json.dumps does
+            tap.log_many(
+                t,
+                (
+                    ("autopilot/armed", armed),
+                    ("autopilot/est/pos_w", (p0, p1, p2)),
+                    ("autopilot/est/quat_w_b", (q0, q1, q2, q3)),
+                    ("autopilot/motors", tuple(m)),
+                    ("autopilot/thrust_u", u),
+                ),
+            )
         if t - self._last_counters_us >= 1_000_000:
             self._last_counters_us = t
             for srv in self.servers:
@@ -786,6 +799,33 @@ class Autopilot:
             s.link.close()
         if self.sim is not None:
             self.sim.close()
+
+
+# The 50 Hz record lines exactly as Tap.log_many writes them (t, then the values: floats with
+# their repr, as json.dumps writes finite floats), formatted in one go for Tap.write_lines.
+_RECORD_LINES = (
+    '{{"t":{0},"p":"autopilot/armed","v":{13}}}\n'
+    '{{"t":{0},"p":"autopilot/est/pos_w","v":[{1},{2},{3}]}}\n'
+    '{{"t":{0},"p":"autopilot/est/quat_w_b","v":[{4},{5},{6},{7}]}}\n'
+    '{{"t":{0},"p":"autopilot/motors","v":[{8},{9},{10},{11}]}}\n'
+    '{{"t":{0},"p":"autopilot/thrust_u","v":{12}}}\n'
+)
+_TRUTH_LINES = (
+    '{{"t":{0},"p":"autopilot/est/att_err_deg","v":{1}}}\n'
+    '{{"t":{0},"p":"autopilot/est/pos_err_m","v":{2}}}\n'
+)
+_float_repr = float.__repr__
+
+
+def _tap_lines(fmt: str, t: int, values: tuple[float, ...], *ints: int) -> str | None:
+    """fmt filled with t, the floats' reprs and the ints; None when a value is not a finite
+    float (NaN / inf: json.dumps writes those differently, Tap's general path does it)."""
+    if not math.isfinite(sum(values)):  # finite sum: every term finite (inf - inf is NaN)
+        return None
+    try:
+        return fmt.format(t, *map(_float_repr, values), *ints)
+    except TypeError:  # not a float (an int): the general path
+        return None
 
 
 def _inertia_with_arm(sc: Scenario) -> tuple[float, float, float]:

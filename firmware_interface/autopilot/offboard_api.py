@@ -41,7 +41,13 @@ except ImportError:  # pragma: no cover - fastcrc ships with pymavlink's usual i
 if TYPE_CHECKING:
     from firmware_interface.autopilot.app import Autopilot
 
-__all__ = ["GCS_RATES_HZ", "ONBOARD_RATES_HZ", "OffboardServer", "StreamTable"]
+__all__ = [
+    "GCS_RATES_HZ",
+    "ONBOARD_RATES_HZ",
+    "W_NAMED_VALUE_FLOAT",
+    "OffboardServer",
+    "StreamTable",
+]
 
 SYSID = 1
 COMPID = 1
@@ -169,7 +175,7 @@ _W_LOCAL_POSITION_NED = _Wire(mav.MAVLink_local_position_ned_message)
 _W_GLOBAL_POSITION_INT = _Wire(mav.MAVLink_global_position_int_message)
 _W_ACTUATOR_OUTPUT_STATUS = _Wire(mav.MAVLink_actuator_output_status_message)
 _W_HIGHRES_IMU = _Wire(mav.MAVLink_highres_imu_message)
-_W_NAMED_VALUE_FLOAT = _Wire(mav.MAVLink_named_value_float_message)
+W_NAMED_VALUE_FLOAT = _Wire(mav.MAVLink_named_value_float_message)
 _ZERO16 = (0.0,) * 16
 _IMU_ZERO = (0.0,) * 13 + (0, 0)
 

@@ -123,7 +123,7 @@ def test_tick_datagram_is_link_encode_of_the_pymavlink_messages(
         relay = mav.MAVLink_named_value_float_message(ap.t_ms, b"ARM_JOINT", -0.25 * n)
         queued: list[Any] = [mav.MAVLink_statustext_message(6, b"tick %d" % n, 0, 0)]
         srv.status_text(f"tick {n}")
-        srv.pending.append((oa._W_NAMED_VALUE_FLOAT, (ap.t_ms, -0.25 * n, b"ARM_JOINT")))
+        srv.pending.append((oa.W_NAMED_VALUE_FLOAT, (ap.t_ms, -0.25 * n, b"ARM_JOINT")))
         queued.append(relay)
         assert srv.tick(t)  # HIGHRES_IMU went out
         expected = [ref.encode(m) for m in queued]
