@@ -640,15 +640,19 @@ class Plant:
             return
         fx = fy = fz = px = py = pz = 0.0
         for c in cps:  # summed as PyBullet reports them, scaled once below
-            n, fn = c[7], c[9]
-            f1, d1, f2, d2 = c[10], c[11], c[12], c[13]
-            fx += fn * n[0] - f1 * d1[0] - f2 * d2[0]
-            fy += fn * n[1] - f1 * d1[1] - f2 * d2[1]
-            fz += fn * n[2] - f1 * d1[2] - f2 * d2[2]
-            p = c[5]  # on the surface (A)
-            px += p[0]
-            py += p[1]
-            pz += p[2]
+            # one unpack of the 14 fields: p on the surface (A), n its normal, fn the normal
+            # force, f1 / f2 the friction forces along d1 / d2
+            _f, _a, _b, _la, _lb, p, _pb, n, _d, fn, f1, d1, f2, d2 = c
+            n0, n1, n2 = n
+            a0, a1, a2 = d1
+            b0, b1, b2 = d2
+            fx += fn * n0 - f1 * a0 - f2 * b0
+            fy += fn * n1 - f1 * a1 - f2 * b1
+            fz += fn * n2 - f1 * a2 - f2 * b2
+            p0, p1, p2 = p
+            px += p0
+            py += p1
+            pz += p2
         k = len(cps)
         n_int = self._engine_n
         if n_int > 1:
