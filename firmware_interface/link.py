@@ -624,6 +624,7 @@ def _received_class(cls: type[MAVLinkMessage]) -> type[MAVLinkMessage]:
     message of the class (the unsigned defaults included) are class attributes here, so they
     read the same and an assignment still lands in the instance."""
     ns: dict[str, Any] = {
+        "__reduce_ex__": _reduce_received,
         "_header": _WireHeader(int(cls.id)),
         "_payload": None,
         "_fieldnames": cls.fieldnames,
@@ -638,6 +639,22 @@ def _received_class(cls: type[MAVLinkMessage]) -> type[MAVLinkMessage]:
     sub.__module__ = cls.__module__
     sub.__qualname__ = cls.__qualname__
     return sub
+
+
+def _reduce_received(m: Any, _protocol: object) -> tuple[Any, ...]:
+    """Pickle / copy a decoded message as an instance of the pymavlink class itself, with every
+    attribute in its dict (the subclass is made at run time, so pickle could not find it)."""
+    m._header  # noqa: B018 - builds the header if it was not read yet
+    state = {k: getattr(m, k) for k in _CLASS_LEVEL}
+    state.update(vars(m))
+    return (_rebuild_message, (type(m).__base__, state))
+
+
+def _rebuild_message(cls: type[MAVLinkMessage], state: dict[str, Any]) -> MAVLinkMessage:
+    """The unpickling side of _reduce_received: a pymavlink message with exactly state."""
+    m = object.__new__(cls)
+    m.__dict__.update(state)
+    return m
 
 
 #: Attributes of a decoded message that live on its class (see _received_class).

@@ -414,3 +414,18 @@ def test_encode_arrays_like_pymavlink_long_numpy_and_short(
         assert tx.encode(msg) == msg.pack(ref)
     with pytest.raises(LinkError, match="cannot pack"):
         tx.encode(make(values[:-1]))
+
+
+def test_decoded_messages_pickle_and_copy_as_pymavlink_objects(pair: tuple[Link, Link]) -> None:
+    """The per-class subclass is made at run time; pickling and copying give the pymavlink
+    class itself with all attributes, equal to the decoded message."""
+    import copy
+    import pickle
+
+    tx, rx = pair
+    (m,) = rx.feed(tx.encode(tx.mav.named_value_float_encode(5, b"ARM_JOINT", 0.5)))
+    for other in (pickle.loads(pickle.dumps(m)), copy.deepcopy(m), copy.copy(m)):
+        assert type(other) is mavlink2.MAVLink_named_value_float_message
+        assert other == m and other.name == "ARM_JOINT" and other._name_raw == b"ARM_JOINT"
+        assert other.get_srcSystem() == 1 and other.get_msgbuf() == m.get_msgbuf()
+        assert other._type == "NAMED_VALUE_FLOAT" and other._signed is False
