@@ -1331,14 +1331,18 @@ class Dispatcher:
 
     def dispatch(self, msgs: Iterable[Any]) -> None:
         handlers = self._handlers
-        for m in msgs:
-            h = handlers.get(m._type)
-            if h is None:
-                t = m._type
-                self.unhandled[t] = self.unhandled.get(t, 0) + 1
-            else:
-                self.handled += 1
-                h(m)
+        n = 0  # handled, added once (also when a handler raises: it counted before its call)
+        try:
+            for m in msgs:
+                h = handlers.get(m._type)
+                if h is None:
+                    t = m._type
+                    self.unhandled[t] = self.unhandled.get(t, 0) + 1
+                else:
+                    n += 1
+                    h(m)
+        finally:
+            self.handled += n
 
 
 _MSG_NAMES = frozenset(cls.msgname for cls in _MAVLINK_MAP.values())

@@ -326,3 +326,21 @@ def test_serial_without_pyserial_is_a_clear_error(monkeypatch: pytest.MonkeyPatc
     monkeypatch.setitem(sys.modules, "serial", None)  # import serial -> ImportError
     with pytest.raises(LinkError, match="pip install pyserial"):
         Link("serial:/dev/ttyUSB0:57600")
+
+
+def test_dispatcher_counts_a_raising_handler_as_handled() -> None:
+    """`handled` is added once per dispatch call; a handler that raises still counted."""
+    tx = Link("udpout:127.0.0.1:9")
+    try:
+        msgs = tx.feed(b"".join(tx.encode(tx.mav.heartbeat_encode(2, 12, 1, 0, 4)) for _ in "ab"))
+    finally:
+        tx.close()
+    d = Dispatcher()
+
+    def boom(_m: object) -> None:
+        raise RuntimeError("handler failed")
+
+    d.on("HEARTBEAT", boom)
+    with pytest.raises(RuntimeError, match="handler failed"):
+        d.dispatch(msgs)
+    assert d.handled == 1  # the first heartbeat reached its handler, the second never did
