@@ -711,9 +711,12 @@ class Autopilot:
             first = servers[0]
             if relay:
                 first.pending.extend(relay)
-            imu_sent = first.tick(t)
+            # a server's tick() does nothing before its next stream is due with nothing queued
+            if t >= first.streams.next_due_us or first.pending:
+                imu_sent = first.tick(t)
             for srv in servers[1:]:
-                srv.tick(t)
+                if t >= srv.streams.next_due_us or srv.pending:
+                    srv.tick(t)
         if relay:
             relay.clear()
         if imu_sent and self.lockstep_companion and self.companion_active:

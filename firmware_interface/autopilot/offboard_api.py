@@ -205,7 +205,7 @@ class StreamTable:
         self.interval_us: dict[int, int] = dict(self.defaults_us)
         self.next_us: dict[int, int] = {k: 0 for k in self.interval_us}
         self._order: list[int] = []
-        self._min_next = 0
+        self.next_due_us = 0  # the earliest next send of any stream: quiet ticks skip due()
         self._reorder()
 
     def _reorder(self) -> None:
@@ -213,7 +213,7 @@ class StreamTable:
         # HIGHRES_IMU last: the companion steps on it (docs/INTERFACES.md, companion lockstep).
         active.sort(key=lambda k: (k == M_HIGHRES_IMU, k))
         self._order = active
-        self._min_next = min((self.next_us[k] for k in active), default=1 << 62)
+        self.next_due_us = min((self.next_us[k] for k in active), default=1 << 62)
 
     def set_interval(self, msgid: int, interval_us: int, t_us: int) -> None:
         """MAV_CMD_SET_MESSAGE_INTERVAL semantics: -1 disables, 0 restores the default."""
@@ -232,7 +232,7 @@ class StreamTable:
         return self.interval_us.get(msgid, -1) > 0 and t_us >= self.next_us[msgid]
 
     def due(self, t_us: int) -> list[int]:
-        if t_us < self._min_next:
+        if t_us < self.next_due_us:
             return _NOTHING_DUE
         out = []
         nxt = self.next_us
@@ -249,7 +249,7 @@ class StreamTable:
                 nxt[k] = n
             if n < mn:
                 mn = n
-        self._min_next = mn
+        self.next_due_us = mn
         return out
 
 
@@ -323,7 +323,7 @@ class OffboardServer:
 
     def tick(self, t_us: int) -> bool:
         """Send this tick's due streams (HIGHRES_IMU last); True when HIGHRES_IMU went out."""
-        if t_us < self.streams._min_next and not self.pending:
+        if t_us < self.streams.next_due_us and not self.pending:
             return False  # the usual quiet tick, without the due() call
         due = self.streams.due(t_us)
         if not due and not self.pending:
