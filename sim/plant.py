@@ -58,8 +58,8 @@ the wall clock.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 import pybullet as pb
@@ -104,12 +104,61 @@ class Truth:
     specific_force_b: tuple[float, float, float] = (0.0, 0.0, 0.0)  # what an ideal IMU reads
     rotor_omega: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # rad/s, PX4 order
     thrust_n: float = 0.0
-    joint_rad: float = 0.0
-    joint_rate_rad_s: float = 0.0
     force_w: tuple[float, float, float] = (0.0, 0.0, 0.0)  # tool on the surface, W
-    force_e: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the same in E; z = f_E
     contact: int = 0  # number of tool-tip contact points with the surface
     contact_point_w: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # The joint state and what needs it (``joint_rad``, ``joint_rate_rad_s``, ``force_e``: the
+    # properties below) are read from the engine when first asked for after an advance, not
+    # every tick: the query is ~3 us and its readers (the 50 Hz joint sensor and truth records,
+    # the status line) skip most ticks. The joint does not move until the plant's next
+    # advance, reset or place, which drop an unread query first, so a late read gives the
+    # numbers an eager one would.
+    _joint_rad: float = 0.0
+    _joint_rate_rad_s: float = 0.0
+    _force_e: tuple[float, float, float] = (0.0, 0.0, 0.0)  # force_w in E; z = f_E
+    _joint_query: Callable[[], None] | None = field(default=None, repr=False, compare=False)
+
+    def _settle(self) -> None:
+        query = self._joint_query
+        if query is not None:
+            self._joint_query = None
+            query()
+
+    @property
+    def joint_rad(self) -> float:
+        """Arm joint angle alpha (rad)."""
+        if self._joint_query is not None:
+            self._settle()
+        return self._joint_rad
+
+    @joint_rad.setter
+    def joint_rad(self, value: float) -> None:
+        self._settle()
+        self._joint_rad = value
+
+    @property
+    def joint_rate_rad_s(self) -> float:
+        """Arm joint rate (rad/s)."""
+        if self._joint_query is not None:
+            self._settle()
+        return self._joint_rate_rad_s
+
+    @joint_rate_rad_s.setter
+    def joint_rate_rad_s(self, value: float) -> None:
+        self._settle()
+        self._joint_rate_rad_s = value
+
+    @property
+    def force_e(self) -> tuple[float, float, float]:
+        """The tool's force on the surface in E; z = f_E (N)."""
+        if self._joint_query is not None:
+            self._settle()
+        return self._force_e
+
+    @force_e.setter
+    def force_e(self, value: tuple[float, float, float]) -> None:
+        self._settle()
+        self._force_e = value
 
     @property
     def R_W_B(self) -> np.ndarray:
@@ -196,6 +245,7 @@ class Plant:
     # ---- lifecycle ----
     def reset(self) -> None:
         """Rebuild the world: vehicle at rest on the ground at the origin, rotors stopped, t = 0."""
+        self.truth._joint_query = None  # the world is rebuilt: an unread joint query is void
         self.ids = load_world(self.scenario, self._client)
         cid = self._client
         self._body = self.ids.body
@@ -233,6 +283,7 @@ class Plant:
 
         quat_w_b is (w, x, y, z). The servo target follows the joint angle so it holds there.
         """
+        self.truth._joint_query = None  # the joint is reset: an unread query is void
         cid = self._client
         w, x, y, z = (float(c) for c in quat_w_b)
         pb.resetBasePositionAndOrientation(
@@ -269,6 +320,7 @@ class Plant:
 
     def close(self) -> None:
         if self._client >= 0:
+            self.truth._settle()  # the last joint query, while the engine is there
             pb.disconnect(physicsClientId=self._client)
             self._client = -1
 
@@ -395,6 +447,7 @@ class Plant:
         """Advance n physics steps with the current commands, then update truth and sensors."""
         if n_steps < 1:
             raise ValueError(f"advance needs at least one physics step, got {n_steps}")
+        self.truth._joint_query = None  # the joint moves on: an unread query is void
         w0, w1, w2, w3 = self._omega
         t0, t1, t2, t3 = self._omega_target
         idle = (
@@ -544,7 +597,6 @@ class Plant:
         tr = self.truth
         pos, orn = pb.getBasePositionAndOrientation(body, cid)
         vel, omw = pb.getBaseVelocity(body, cid)
-        joint = pb.getJointState(body, self._arm, cid)
         qx, qy, qz, qw = orn
         r = _rot(qw, qx, qy, qz)
         r0, r1, r2, r3, r4, r5, r6, r7, r8 = r
@@ -602,10 +654,8 @@ class Plant:
         tr.rotor_omega = w
         w0, w1, w2, w3 = w
         tr.thrust_n = self._k_f * (w0 * w0 + w1 * w1 + w2 * w2 + w3 * w3)
-        alpha = joint[0]
-        tr.joint_rad = alpha
-        tr.joint_rate_rad_s = joint[1]
-        self._contact(r, alpha)
+        self._contact()
+        tr._joint_query = self._query_joint
         self.sensors.update(
             self.time_us,
             n_steps * self.dt_s if n_steps > 0 else self.substeps * self.dt_s,
@@ -617,7 +667,25 @@ class Plant:
             ob,
         )
 
-    def _contact(self, r: tuple[float, ...], alpha: float) -> None:
+    def _query_joint(self) -> None:
+        """The deferred joint query of the last truth update (``Truth._joint_query``)."""
+        tr = self.truth
+        alpha, rate = pb.getJointState(self._body, self._arm, self._client)[:2]
+        tr._joint_rad = alpha
+        tr._joint_rate_rad_s = rate
+        if not tr.contact:
+            tr._force_e = _ZERO3
+            return
+        # E = B rotated by alpha about X_B: f_E = R_x(alpha)^T R^T f_W
+        r = tr.rot_w_b
+        fx, fy, fz = tr.force_w
+        bx = r[0] * fx + r[3] * fy + r[6] * fz
+        by = r[1] * fx + r[4] * fy + r[7] * fz
+        bz = r[2] * fx + r[5] * fy + r[8] * fz
+        ca, sa = math.cos(alpha), math.sin(alpha)
+        tr._force_e = (bx, ca * by + sa * bz, -sa * by + ca * bz)
+
+    def _contact(self) -> None:
         """Contact wrench the tool tip exerts on the surface, from the last physics step.
 
         Queried as (A = surface, B = vehicle arm link): PyBullet's contactNormalOnB points from B
@@ -635,7 +703,7 @@ class Plant:
         # (bodyA, bodyB, linkIndexA, linkIndexB, physicsClientId) positionally, as in advance()
         cps = pb.getContactPoints(self._surface, self._body, -1, self._arm, self._client)
         if not cps:
-            tr.force_w = tr.force_e = _ZERO3
+            tr.force_w = _ZERO3
             tr.contact = 0
             return
         fx = fy = fz = px = py = pz = 0.0
@@ -660,12 +728,6 @@ class Plant:
         tr.contact = k
         tr.contact_point_w = (px / k, py / k, pz / k)
         tr.force_w = (fx, fy, fz)
-        # E = B rotated by alpha about X_B: f_E = R_x(alpha)^T R^T f_W
-        bx = r[0] * fx + r[3] * fy + r[6] * fz
-        by = r[1] * fx + r[4] * fy + r[7] * fz
-        bz = r[2] * fx + r[5] * fy + r[8] * fz
-        ca, sa = math.cos(alpha), math.sin(alpha)
-        tr.force_e = (bx, ca * by + sa * bz, -sa * by + ca * bz)
 
 
 def _rot(w: float, x: float, y: float, z: float) -> tuple[float, ...]:

@@ -215,3 +215,26 @@ def test_armed_idle_thrust_below_weight_never_freezes_the_vehicle(plant: Plant) 
     for _ in range(50):
         plant.step([1.0] * 4, 0.0)
     assert plant.truth.vel_w[2] > 0.5
+
+
+def test_deferred_joint_state_equals_the_engine_after_each_advance(plant: Plant) -> None:
+    # The joint state (and force_e) is queried when first read after an advance (sim.plant
+    # Truth): read late, read never (the next advance drops the query) or read after close, it
+    # must be exactly what the engine held right after that advance. Exact equality: the same
+    # engine state read twice.
+    import pybullet as pb
+
+    plant.place([0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0], 0.2, [_hover_omega(plant.scenario)] * 4)
+    seen = []
+    for k in range(30):
+        plant.step([0.5] * 4, 0.6)  # the servo drives the joint: it moves every tick
+        ref = pb.getJointState(plant._body, plant._arm, plant.client)[:2]
+        if k % 3 == 0:  # skipped reads: those queries are dropped unread
+            plant.set_servo(0.6)  # commands between advance and read do not move the joint
+            assert (plant.truth.joint_rad, plant.truth.joint_rate_rad_s) == ref
+            seen.append(ref[0])
+    assert len(set(seen)) == len(seen)  # the joint did move: the reads are not all the same
+    plant.step([0.5] * 4, 0.6)
+    ref = pb.getJointState(plant._body, plant._arm, plant.client)[:2]
+    plant.close()
+    assert (plant.truth.joint_rad, plant.truth.joint_rate_rad_s) == ref  # settled by close()
