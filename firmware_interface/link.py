@@ -253,8 +253,9 @@ class _Transport:
         raise NotImplementedError
 
 
-def _make_ready(fd: int) -> Callable[[int], list[Any]]:
-    """A zero-timeout readability check for fd: `ready(0)` is truthy if a read would not block.
+def _make_ready(fd: int) -> Callable[[float | None], list[Any]]:
+    """A readability check for fd: `ready(0)` is truthy if a read would not block; `ready(ms)`
+    waits up to ms milliseconds (None: without limit), as select.poll's poll() does.
 
     select.poll (registered once) costs ~0.6 us against ~2.3 us for a recv that raises
     BlockingIOError on an empty socket, and poll() is called every 4 ms tick by three programs."""
@@ -262,7 +263,9 @@ def _make_ready(fd: int) -> Callable[[int], list[Any]]:
         poller = select.poll()
         poller.register(fd, select.POLLIN)
         return poller.poll
-    return lambda _timeout: select.select([fd], [], [], 0)[0]  # pragma: no cover - Windows
+    return lambda ms: select.select(  # pragma: no cover - Windows
+        [fd], [], [], None if ms is None else ms / 1000.0
+    )[0]
 
 
 def _udp_socket(family: int) -> socket.socket:
@@ -311,6 +314,11 @@ class _Udp(_Transport):
     def local_address(self) -> tuple[str, int]:
         addr = self.sock.getsockname()
         return (str(addr[0]), int(addr[1]))
+
+    def wait_readable(self, timeout: float | None) -> bool:
+        # The poller registered once (no select() lists per wait); poll() takes milliseconds
+        # and blocks without limit for a negative value, so clamp at 0.
+        return bool(self._ready(None if timeout is None else max(0.0, timeout) * 1000.0))
 
     def recv(self) -> list[tuple[bytes, Any]]:
         ready = self._ready
@@ -363,7 +371,7 @@ class _TcpStream(_Transport):
         self._fd = -1
         self._out = bytearray()
         self._eof = False
-        self._ready: Callable[[int], list[Any]] = lambda _timeout: []
+        self._ready: Callable[[float | None], list[Any]] = lambda _timeout: []
 
     def _attach(self, sock: socket.socket) -> None:
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)

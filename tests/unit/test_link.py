@@ -344,3 +344,33 @@ def test_dispatcher_counts_a_raising_handler_as_handled() -> None:
     with pytest.raises(RuntimeError, match="handler failed"):
         d.dispatch(msgs)
     assert d.handled == 1  # the first heartbeat reached its handler, the second never did
+
+
+def test_udp_poll_waits_its_timeout_and_wakes_on_a_datagram() -> None:
+    """UDP waits go through the registered poller in milliseconds: an empty wait lasts its
+    timeout (neither returns at once nor blocks without limit), a datagram already queued is
+    returned by a waiting poll, and a negative remaining time means no wait."""
+    import threading
+    import time
+
+    rx = Link("udpin:127.0.0.1:0")
+    tx = Link(f"udpout:127.0.0.1:{rx.local_address[1]}", source_system=3)
+    try:
+        t0 = time.monotonic()
+        assert rx.poll(0.05) == []
+        # poll() rounds its millisecond timeout up; 40 ms allows for clock granularity only.
+        assert time.monotonic() - t0 >= 0.04
+        assert rx._t.wait_readable(-1.0) is False  # clamped to 0: returns at once
+        sent = threading.Event()
+
+        def send() -> None:
+            tx.send(tx.mav.heartbeat_encode(2, 12, 1, 0, 4))
+            sent.set()
+
+        threading.Thread(target=send).start()
+        got = rx.poll(5.0)
+        assert sent.wait(5.0)
+        assert [m.get_type() for m in got] == ["HEARTBEAT"] and got[0].get_srcSystem() == 3
+    finally:
+        tx.close()
+        rx.close()
