@@ -1242,7 +1242,7 @@ class Link:
                     continue
             try:
                 if mlen < plan.size:  # MAVLink 2 trailing-zero truncation (v1: no extensions)
-                    t = plan.unpack(buf[i + hlen : crc_pos] + plan.zeros[mlen:])
+                    t = plan.unpack(buf[i + hlen : crc_pos].ljust(plan.size, b"\x00"))
                 else:  # whole (or longer than this dialect knows): unpack in place, no copy
                     t = plan.unpack_from(buf, i + hlen)
                 m = plan.build(

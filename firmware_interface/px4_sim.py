@@ -168,11 +168,9 @@ _BY_NAME: dict[str, _Layout] = {lay.name: lay for lay in _LAYOUTS.values()}
 #: message ids by name, for handler tables.
 MSG_ID: dict[str, int] = {name: lay.msgid for name, lay in _BY_NAME.items()}
 
-#: FrameParser's fast path per message id: (msgid, CRC-extra byte, full payload length, zeros
-#: of that length for MAVLink 2 trailing-zero padding).
-_FAST_IN: dict[int, tuple[int, bytes, int, bytes]] = {
-    lay.msgid: (lay.msgid, bytes((lay.crc_extra,)), lay.length, bytes(lay.length))
-    for lay in _LAYOUTS.values()
+#: FrameParser's fast path per message id: (msgid, CRC-extra byte, full payload length).
+_FAST_IN: dict[int, tuple[int, bytes, int]] = {
+    lay.msgid: (lay.msgid, bytes((lay.crc_extra,)), lay.length) for lay in _LAYOUTS.values()
 }
 
 _L_SENSOR = _BY_NAME["HIL_SENSOR"]
@@ -482,12 +480,12 @@ class FrameParser:
                     if info is not None and crc16(info[1], crc16(buf[i + 1 : end], 0xFFFF)) == (
                         buf[end] | (buf[end + 1] << 8)
                     ):
-                        msgid, _, full, zeros = info
+                        msgid, _, full = info
                         payload = buf[i + 10 : end]
                         if copy:
                             payload = bytes(payload)
-                        if plen < full:
-                            payload += zeros[plen:]
+                        if plen < full:  # MAVLink 2 trailing-zero truncation
+                            payload = payload.ljust(full, b"\x00")
                         elif plen > full:
                             payload = payload[:full]
                         out.append(new(Frame, (msgid, buf[i + 5], buf[i + 6], payload)))
