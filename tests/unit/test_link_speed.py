@@ -47,3 +47,34 @@ def test_idle_poll_is_cheap() -> None:
     # select.poll readiness check ~1 us here; a recv raising BlockingIOError costs ~2.5x that.
     # 20 us is a bound for a badly loaded machine that still catches a blocking call.
     assert idle < 20e-6
+
+
+def test_companion_datagram_decodes_well_under_pymavlink() -> None:
+    """The companion's per-step datagram (five telemetry messages, tools/bench_link.py) through
+    Link.feed against pymavlink's parse_buffer."""
+    m = mavlink2
+    msgs = [
+        m.MAVLink_attitude_quaternion_message(1234, 0.99, 0.01, -0.02, 0.1, 0.001, 0.002, 0.003),
+        m.MAVLink_local_position_ned_message(1234, 0.1, -0.2, -1.0, 0.01, 0.02, -0.03),
+        m.MAVLink_actuator_output_status_message(1234567, 4, [0.55] * 4 + [0.0] * 28),
+        m.MAVLink_named_value_float_message(1234, b"ARM_JOINT", 0.25),
+        m.MAVLink_highres_imu_message(
+            1234567, 0.1, 0.2, -9.8, 0.01, 0.02, 0.03, 0, 0, 0, 1013.0, 0, 0, 20.0, 0x3F
+        ),
+    ]
+    link = Link("udpout:127.0.0.1:9")
+    ref = mavlink2.MAVLink(None, 1, 1)
+    ref.robust_parsing = True
+    try:
+        dgram = b"".join(link.encode(x) for x in msgs)
+        assert [x.get_type() for x in link.feed(dgram)] == [x.get_type() for x in msgs]
+        ours = _best(lambda: link.feed(dgram), number=500)
+        theirs = _best(lambda: ref.parse_buffer(dgram), number=500)
+    finally:
+        link.close()
+    print(f"\ncompanion datagram parse {ours * 1e6:.1f} us (pymavlink {theirs * 1e6:.1f})")
+    # Measured about 0.28x (29 vs 103 us; 0.38x before the generated builders). 0.5 leaves
+    # room for a loaded machine and fails on a return to pymavlink's per-byte parser or its
+    # per-frame objects; the builders themselves are checked without a clock in
+    # test_link_codec.py (every class gets the fast builder).
+    assert ours < 0.5 * theirs
