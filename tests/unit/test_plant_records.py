@@ -102,3 +102,33 @@ def test_truth_fast_format_writes_what_log_many_writes(tmp_path: Path) -> None:
         assert a == b and '"v":[NaN,1.0,2.0]' in a and '"v":3.5}' in a
     finally:
         plant.close()
+
+
+def test_truth_contact_block_reuse_writes_what_log_many_writes(tmp_path: Path) -> None:
+    # The contact lines' text is reused while the plant holds the same tuple objects (no
+    # contact: the zero forces, the last contact point held). Over a run whose contact block
+    # repeats, changes (a new contact point, a contact) and repeats again, every record must
+    # be byte-identical to log_many's.
+    sc = load_case(3)
+    plant = Plant(sc, np.random.default_rng(1))
+    fast_tap, slow_tap = Tap(tmp_path / "fast.jsonl"), Tap(tmp_path / "slow.jsonl")
+    fast, slow = TruthRecorder(fast_tap, 250.0), TruthRecorder(slow_tap, 250.0)
+    slow._n_count = -1  # never matches: every call takes the log_many path
+    try:
+        for k in range(40):
+            plant.step([0.6] * 4, 0.3)
+            if k == 10:
+                plant.truth.contact_point_w = (0.1, 0.7, 1.75)  # held from here on
+            if k == 20:
+                plant.truth.contact = 1
+                plant.truth.force_w = (0.5, -1.25, 3.0)  # this tick only: the plant resets it
+            fast(plant)
+            slow(plant)
+        reused = fast._contact_key is not None
+    finally:
+        fast_tap.close()
+        slow_tap.close()
+        plant.close()
+    a, b = (tmp_path / "fast.jsonl").read_text(), (tmp_path / "slow.jsonl").read_text()
+    assert reused and a == b and a.count("\n") == 40 * len(PATHS)
+    assert a.count('"v":[0.1,0.7,1.75]') == 30  # the held point, written every record since
