@@ -1016,6 +1016,26 @@ class Link:
 
     # -- sending --------------------------------------------------------------------------
 
+    def frame_unsigned(self, msgid: int, crc_extra: bytes, payload: bytes) -> bytes:
+        """The frame ``encode`` gives on an unsigned link for a message already packed into
+        its payload (this link's next sequence number): for hot paths that pack their own
+        payloads (the autopilot's streams, the companion's step) without a pymavlink object."""
+        # MAVLink 2 truncates trailing zero bytes of the payload (at least one byte stays).
+        plen = len(payload.rstrip(b"\x00")) or 1
+        if plen < len(payload):
+            payload = payload[:plen]
+        mav = self.mav
+        seq = mav.seq
+        mav.seq = (seq + 1) & 0xFF
+        body = (
+            _HDR9.pack(
+                plen, 0, 0, seq, mav.srcSystem, mav.srcComponent, msgid & 0xFFFF, msgid >> 16
+            )
+            + payload
+        )
+        # X.25 is a running CRC: over body + crc_extra in one call = body, then crc_extra
+        return b"\xfd" + body + _mcrf4xx(body + crc_extra, 0xFFFF).to_bytes(2, "little")
+
     def encode(self, msg: MAVLinkMessage) -> bytes:
         """The MAVLink 2 frame for msg with this link's next sequence number (and signature).
 

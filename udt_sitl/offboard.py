@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import struct
 import sys
 import time
 from collections.abc import Sequence
@@ -80,20 +79,6 @@ MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_AUTOPILOT_INVALID = 8
 
 
-def _mcrf4xx_py(data: bytes, crc: int | None = 0xFFFF) -> int:
-    acc = mavlink2.x25crc()
-    acc.crc = 0xFFFF if crc is None else crc
-    acc.accumulate(data)
-    return int(acc.crc)
-
-
-try:  # the X.25 CRC of MAVLink in C (pymavlink and the link use it when installed)
-    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
-except ImportError:  # pragma: no cover - exercised only without fastcrc
-    _mcrf4xx = _mcrf4xx_py  # type: ignore[assignment]
-
-
-_HDR9 = struct.Struct("<BBBBBBHB")  # MAVLink 2 header after STX: len .. msgid (mavlink-devguide)
 _DEBUG_VECT_ID = mavlink2.MAVLINK_MSG_ID_DEBUG_VECT
 _DEBUG_VECT_CRC = bytes([mavlink2.MAVLink_debug_vect_message.crc_extra])
 _SET_ATTITUDE_TARGET_ID = mavlink2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
@@ -348,19 +333,7 @@ class OffboardNode:
             if signed:
                 frames.append(link.encode(self._message(msgid, payload)))
                 continue
-            # MAVLink 2 truncates trailing zero bytes of the payload (at least one byte stays).
-            plen = len(payload.rstrip(b"\x00")) or 1
-            if plen < len(payload):
-                payload = payload[:plen]
-            seq = mav.seq
-            mav.seq = (seq + 1) & 0xFF
-            head = _HDR9.pack(
-                plen, 0, 0, seq, mav.srcSystem, mav.srcComponent, msgid & 0xFFFF, msgid >> 16
-            )
-            body = head + payload
-            # X.25 is a running CRC: over body + crc_extra in one call = body, then crc_extra
-            crc = _mcrf4xx(body + crc_extra, 0xFFFF)
-            frames.append(b"\xfd" + body + crc.to_bytes(2, "little"))
+            frames.append(link.frame_unsigned(msgid, crc_extra, payload))
         link.counters.sent += len(frames)
         link.send_bytes(b"".join(frames))
 

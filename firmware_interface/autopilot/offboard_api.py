@@ -33,11 +33,6 @@ from firmware_interface.autopilot import params as prm
 from firmware_interface.frames import ned_to_geodetic, rot_to_quat
 from firmware_interface.link import Dispatcher, Link
 
-try:  # the C CRC directly (what Link uses); the pure-Python X.25 only without fastcrc
-    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
-except ImportError:  # pragma: no cover - fastcrc ships with pymavlink's usual installs
-    from firmware_interface.link import _mcrf4xx_py as _mcrf4xx  # type: ignore[assignment]
-
 if TYPE_CHECKING:
     from firmware_interface.autopilot.app import Autopilot
 
@@ -134,7 +129,6 @@ _CAPS = (
 _SW_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255
 
 
-_HDR9 = struct.Struct("<BBBBBBHB")  # MAVLink 2 header after STX: len .. msgid (mavlink-devguide)
 Flat = tuple[Any, ...]  # a message's field values in wire order, arrays flattened
 
 
@@ -182,19 +176,7 @@ _IMU_ZERO = (0.0,) * 13 + (0, 0)
 
 def frame_flat(link: Link, w: _Wire, flat: Flat) -> bytes:
     """The frame ``link.encode(w.message(flat))`` gives on an unsigned link (next sequence)."""
-    payload = w.pack(*flat)
-    # MAVLink 2 truncates trailing zero bytes of the payload (at least one byte stays).
-    plen = len(payload.rstrip(b"\x00")) or 1
-    if plen < len(payload):
-        payload = payload[:plen]
-    m = link.mav
-    seq = m.seq
-    m.seq = (seq + 1) & 0xFF
-    msgid = w.msgid
-    body = _HDR9.pack(plen, 0, 0, seq, m.srcSystem, m.srcComponent, msgid & 0xFFFF, msgid >> 16)
-    body += payload
-    # X.25 is a running CRC: over body + crc_extra in one call = body, then crc_extra
-    return b"\xfd" + body + _mcrf4xx(body + w.crc_extra, 0xFFFF).to_bytes(2, "little")
+    return link.frame_unsigned(w.msgid, w.crc_extra, w.pack(*flat))
 
 
 class StreamTable:

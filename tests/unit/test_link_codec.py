@@ -111,6 +111,32 @@ def test_encode_is_byte_identical_to_pymavlink_for_every_message(signed: bool) -
         link.close()
 
 
+def test_frame_unsigned_is_encode_for_every_message_through_the_sequence_wrap() -> None:
+    # The hot paths that pack their own payloads (autopilot streams, companion step) frame them
+    # with Link.frame_unsigned: the same bytes as Link.encode, truncation and sequence included.
+    rng = np.random.default_rng(5)
+    a = Link("udpout:127.0.0.1:9", source_system=17, source_component=42)
+    b = Link("udpout:127.0.0.1:9", source_system=17, source_component=42)
+    try:
+        a.mav.seq = b.mav.seq = 250  # across the 255 -> 0 wrap
+        for cls in ALL_CLASSES:
+            for zeros in (False, True):
+                args = _random_args(cls, rng)
+                msg = cls(*args)
+                if zeros:  # all-zero payload: MAVLink 2 keeps one byte
+                    msg = cls(
+                        *[type(v)() if not isinstance(v, list) else [0] * len(v) for v in args]
+                    )
+                payload = msg.pack(mavlink2.MAVLink(None, 17, 42))[10:-2]
+                payload += bytes(cls.unpacker.size - len(payload))  # untruncated, as packed
+                want = a.encode(msg)
+                got = b.frame_unsigned(cls.id, bytes((cls.crc_extra,)), payload)
+                assert got == want, cls.msgname
+    finally:
+        a.close()
+        b.close()
+
+
 @pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "signed"])
 def test_decode_agrees_with_pymavlink_for_every_message(signed: bool) -> None:
     rng = np.random.default_rng(5)
