@@ -163,11 +163,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     from udt_sitl.launcher import LaunchError
+    from udt_sitl.mission import MissionPlanError
 
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
-    except (model.ModelError, ScenarioError, LaunchError) as exc:
+    except (model.ModelError, ScenarioError, LaunchError, MissionPlanError) as exc:
         print(f"udt-sitl: {exc}", file=sys.stderr)
         return 2
 

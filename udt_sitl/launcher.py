@@ -516,6 +516,9 @@ def run(
 ) -> RunResult:
     """One whole run; refuses an infeasible pose before anything starts (ModelError)."""
     pose = desired_pose(scenario)  # raises before flight
+    from udt_sitl.mission import plan_mission
+
+    plan_mission(scenario)  # the arm's limits and the approach geometry (MissionPlanError)
     if not realtime and scenario.autopilot.companion_timeout_s >= scenario.run.lockstep_timeout_s:
         raise ScenarioError(
             "autopilot.companion_timeout_s",

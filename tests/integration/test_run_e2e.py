@@ -114,6 +114,25 @@ def test_infeasible_pose_refused_before_flight(tmp_path: Path) -> None:
     assert not (tmp_path / "x" / "plant.jsonl").exists()  # nothing was started
 
 
+def test_pose_beyond_the_arm_refused_before_flight(tmp_path: Path) -> None:
+    # Case 3 needs the joint at -50 deg (alpha = beta - phi with k_s); an arm that stops at
+    # -40 deg cannot hold the pose: refused with the plan's message, nothing started.
+    scen = tmp_path / "short_arm.toml"
+    scen.write_text('base = "case3"\n[arm]\nalpha_min_deg = -40.0\n')
+    argv = [sys.executable, "-m", "udt_sitl.cli", "run", "--scenario", str(scen)]
+    argv += ["--out", str(tmp_path / "x")]
+    p = subprocess.run(
+        argv,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert p.returncode == 2, p.stderr
+    assert "outside the arm's limits" in p.stderr.strip().splitlines()[-1]
+    assert not (tmp_path / "x" / "plant.jsonl").exists()  # nothing was started
+
+
 def test_cli_json_summary_keys(tmp_path: Path) -> None:
     p = subprocess.run(
         [
