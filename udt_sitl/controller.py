@@ -36,7 +36,6 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from firmware_interface.frames import euler_to_rot, quat_w_b_to_ned_frd, rot_to_quat
 from firmware_interface.scenario import CompanionConfig
 
 Vec = NDArray[np.float64]
@@ -46,7 +45,6 @@ __all__ = [
     "ZIntegrator",
     "attitude_setpoint",
     "attitude_setpoint_floats",
-    "attitude_setpoint_reference",
     "force_pid_step",
     "interaction_switch",
     "joint_and_roll",
@@ -224,12 +222,6 @@ def tilt_from_position(
 def attitude_setpoint(roll_rad: float, pitch_rad: float, yaw_rad: float = 0.0) -> Vec:
     """q_NED_FRD (w, x, y, z) of the internal attitude R_W_B = R_z(yaw) R_y(pitch) R_x(roll)."""
     return np.array(attitude_setpoint_floats(roll_rad, pitch_rad, yaw_rad))
-
-
-def attitude_setpoint_reference(roll_rad: float, pitch_rad: float, yaw_rad: float = 0.0) -> Vec:
-    """``attitude_setpoint`` through ``firmware_interface.frames`` (the reference it equals bit
-    for bit, tested)."""
-    return quat_w_b_to_ned_frd(rot_to_quat(euler_to_rot(roll_rad, pitch_rad, yaw_rad)))
 
 
 def attitude_setpoint_floats(

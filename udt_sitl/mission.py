@@ -50,7 +50,7 @@ from udt_sitl import model
 from udt_sitl.controller import (
     ForcePidState,
     ZIntegrator,
-    attitude_setpoint_floats,
+    attitude_setpoint,
     force_pid_step,
     joint_and_roll,
     normalized_thrust,
@@ -552,7 +552,7 @@ class Mission:
 
         T = min(self.t_max, max(0.0, T))
         sp = Setpoint(
-            np.array(attitude_setpoint_floats(roll, pitch, yaw)),
+            attitude_setpoint(roll, pitch, yaw),
             T,
             normalized_thrust(T, self.t_max, self.autopilot),
             roll,

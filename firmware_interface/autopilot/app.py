@@ -644,20 +644,13 @@ class Autopilot:
 
         try:
             while True:
-                if self.companion_active and self.companion_pipeline:
-                    # The next HIL_SENSOR is usually there already (the plant runs a step ahead
-                    # in the pipelined lockstep): read first, select only when it is not. The
-                    # other links are looked at with each HIGHRES_IMU (_after_tick) as well.
-                    frames = sim.read()
-                    if not frames:
-                        r, _, _ = select.select(gated, [], [], 1.0)
-                        for fd in r:
-                            srv = by_fd.get(fd)
-                            if srv is not None:
-                                srv.service()
-                        frames = sim.read() if sim.fileno() in r else []
-                else:
-                    r, _, _ = select.select(all_fds, [], [], 1.0)
+                pipelined = self.companion_active and self.companion_pipeline
+                # Pipelined, the next HIL_SENSOR is usually there already (the plant runs a step
+                # ahead): read first, select only when it is not. The other links are looked at
+                # with each HIGHRES_IMU (_after_tick) as well.
+                frames = sim.read() if pipelined else []
+                if not frames:
+                    r, _, _ = select.select(gated if pipelined else all_fds, [], [], 1.0)
                     for fd in r:
                         srv = by_fd.get(fd)
                         if srv is not None:

@@ -202,13 +202,14 @@ def test_attitude_setpoint_floats_are_the_frames_form_bit_for_bit() -> None:
     # every branch of Shepperd's method (large angles reach the non-trace branches).
     import numpy as np
 
-    from udt_sitl.controller import attitude_setpoint_floats, attitude_setpoint_reference
+    from firmware_interface.frames import euler_to_rot, quat_w_b_to_ned_frd, rot_to_quat
+    from udt_sitl.controller import attitude_setpoint_floats
 
     rng = np.random.default_rng(3)
     for k in range(3000):
         r, p, y = rng.uniform(-math.pi, math.pi, 3) if k % 2 else rng.normal(0.0, 0.2, 3)
         y = 0.0 if k % 3 == 0 else y
-        ref = attitude_setpoint_reference(r, p, y)
+        ref = quat_w_b_to_ned_frd(rot_to_quat(euler_to_rot(r, p, y)))
         got = np.array(attitude_setpoint_floats(r, p, y))
         assert np.array_equal(got, ref)
         assert np.array_equal(np.signbit(got), np.signbit(ref))
