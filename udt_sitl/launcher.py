@@ -515,6 +515,7 @@ def run(
     pin_cpus: bool = True,
 ) -> RunResult:
     """One whole run; refuses an infeasible pose before anything starts (ModelError)."""
+    t_wall0 = time.monotonic()  # wall_time_s and the start-up include the checks below
     pose = desired_pose(scenario)  # raises before flight
     from udt_sitl.mission import plan_mission
 
@@ -547,7 +548,6 @@ def run(
     last_progress = [0.0]
     last_flush = [0.0]
     t_first_sim: list[float | None] = [None]  # wall clock when sim time was first seen running
-    t_wall0 = time.monotonic()
 
     def pump() -> None:
         for tl in tails.values():

@@ -60,7 +60,7 @@ from udt_sitl.controller import (
     tilt_factor,
     tilt_from_position,
 )
-from udt_sitl.observer import rot_x
+from udt_sitl.model import rot_x
 
 Vec = NDArray[np.float64]
 

@@ -25,6 +25,7 @@ naming what was wrong.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,6 +47,7 @@ __all__ = [
     "k_s",
     "pose_for_force",
     "pose_for_roll",
+    "rot_x",
 ]
 
 G_STANDARD = 9.80665
@@ -54,6 +56,12 @@ G_STANDARD = 9.80665
 SINGULAR_ALPHA_RAD = np.radians(0.5)
 
 Float = float | NDArray[np.float64]
+
+
+def rot_x(a: float) -> NDArray[np.float64]:
+    """The elementary rotation about x by a (rad): the roll of the paper's planar model."""
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
 
 
 class ModelError(ValueError):

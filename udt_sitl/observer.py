@@ -48,6 +48,7 @@ from filterpy.kalman import KalmanFilter
 from numpy.typing import NDArray
 
 from firmware_interface.scenario import Scenario
+from udt_sitl.model import rot_x
 from udt_sitl.thrust import RotorModel
 
 Vec = NDArray[np.float64]
@@ -94,11 +95,6 @@ def cross3(a: Vec, b: Vec) -> Vec:
     a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
     b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
-
-
-def rot_x(a: float) -> Mat:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
 
 
 def quat_ned_frd_to_R_W_B(q_wxyz: Vec) -> Mat:
