@@ -245,7 +245,11 @@ class Stack:
             bufsize=1,
             env=self.env,
             cwd=cwd,
-            start_new_session=True,
+            # Its own process group (signals from the terminal do not reach it; stop() signals
+            # the group), in the launcher's session: with CONFIG_SCHED_AUTOGROUP a session per
+            # program made each its own scheduling group, and the companion's sched_yield
+            # (--share-cpu) then yielded only within its own group, never to the autopilot.
+            process_group=0,
         )
         self.programs[name] = prog
         cpu = self.cpus.get(name)
@@ -319,6 +323,10 @@ class Stack:
         argv = [*_entry("udt_sitl.offboard"), "--connect", conn, "--autopilot", dialect]
         argv += ["--scenario", str(self.scenario_file), "--record-to", str(self.files["companion"])]
         argv += ["--summary-out", str(self.out / "companion.json")]
+        if self.cpus and self.cpus.get("companion") == self.cpus.get("autopilot"):
+            # one CPU for both (2 CPUs): the companion yields between the stages of its step, so
+            # the autopilot's next tick does not wait for the whole ~0.3 ms step (README "Speed")
+            argv.append("--share-cpu")
         self._spawn("companion", argv)
 
     def _start_autopilot(self) -> None:

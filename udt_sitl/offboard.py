@@ -31,9 +31,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -118,6 +119,9 @@ class OffboardNode:
         self.mission = Mission(scenario, plan, autopilot, on_transition=self._on_transition)
         self.hb = HeartbeatMonitor(HEARTBEAT_TIMEOUT_US)
         self.rotors = RotorModel(scenario.vehicle)
+        #: Called between the stages of a control step (see ``--share-cpu``): a no-op, or
+        #: os.sched_yield when the node shares a CPU with the autopilot in a lockstep run.
+        self.yield_cpu: Callable[[], None] = _no_yield
         self._t_prev_us: int | None = None
         self.control_hz = scenario.companion.control_rate_hz
         # Latest telemetry (wire frames as received), as floats.
@@ -246,8 +250,11 @@ class OffboardNode:
         alpha = self.joint_rad if self.joint_rad is not None else self.mission.joint_cmd_rad
         # The wire -> body conversion once for both observers (and R for the mission).
         smp = sample_from_wire(accel_frd, gyro_frd, self.vel_ned, q, thrust, tau, self.m_b)
+        yield_cpu = self.yield_cpu
+        yield_cpu()
         try:
             self.est = self.kalman.update_sample(t_us, smp, alpha)
+            yield_cpu()
             self.est_h = self.hybrid.update_sample(t_us, smp, alpha)
         except ObserverDivergedError as exc:
             if self.estimate_ok:
@@ -272,7 +279,9 @@ class OffboardNode:
             estimate_ok=self.estimate_ok,
             calibrated=self.kalman.calibrated and self.hybrid.calibrated,
         )
+        yield_cpu()
         sp, requests = self.mission.step(tel)
+        yield_cpu()
         self.thrust_sp_n = sp.thrust_n
         out: list[Any] = []  # message objects, or (msgid, crc_extra, payload) of the fast path
         if t_us - self._last_hb_sent_us >= 1_000_000:
@@ -306,6 +315,7 @@ class OffboardNode:
         )
         self._send_step(out)
         self.steps += 1
+        yield_cpu()
         self._record(t_us, sp)
 
     @property
@@ -481,6 +491,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="MAVLink component id (191 onboard computer)",
     )
     ap.add_argument(
+        "--share-cpu",
+        action="store_true",
+        help="yield the CPU between the stages of each control step (a lockstep run in which "
+        "the node shares a CPU with the autopilot: the autopilot's next tick need not wait "
+        "for the whole step)",
+    )
+    ap.add_argument(
         "--wait-timeout",
         type=float,
         default=120.0,
@@ -529,6 +546,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _refuse(f"cannot open {args.connect}: {exc}")
     tap = Tap(args.record_to, source="companion")
     node = OffboardNode(scenario, plan, link, dialect, args.autopilot, tap)
+    if args.share_cpu and hasattr(os, "sched_yield"):
+        node.yield_cpu = os.sched_yield
     node._say(f"plan: {plan.describe()}; listening on {args.connect} ({args.autopilot})")
     rc = 1
     step_cost: list[float] = []
@@ -559,6 +578,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     return rc
 
 
+def _no_yield() -> None:
+    return None
+
+
 def _run(
     node: OffboardNode, link: Link, wait_timeout: float, silence_timeout: float, cost: list[float]
 ) -> int:
@@ -578,6 +601,7 @@ def _run(
             got_any = True
             last_rx = now
             n0 = node.steps
+            node.yield_cpu()  # after the receive and decode, before the step
             t0 = wall_clock()
             node.dispatcher.dispatch(msgs)
             if node.steps == n0 + 1:
