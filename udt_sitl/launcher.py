@@ -590,17 +590,27 @@ def run(
 
     try:
         stack.start()
-        if record:
-            # after the start: importing Rerun (~0.3 s) overlaps the programs' own start-up
-            from udt_sitl.recorder import Recorder
 
-            recorder = Recorder(rrd, scenario, spawn=spawn)
+        def open_recorder() -> None:
+            nonlocal recorder
+            if record and recorder is None:
+                # after the start: importing Rerun (~0.3 s) overlaps the programs' start-up
+                from udt_sitl.recorder import Recorder
+
+                recorder = Recorder(rrd, scenario, spawn=spawn)
+
         limit = (
             wall_timeout_s
             if wall_timeout_s is not None
             else max(120.0, scenario.run.duration_s * (2.0 / speed if realtime else 1.0) + 120.0)
         )
-        stack.wait(limit, on_tick=pump, until=until)
+        if stack.cpus and not spawn:
+            # the recorder opened in the idle worker: the Rerun SDK's threads inherit its policy
+            # (not with --spawn: the viewer would inherit it too)
+            _wait_at_idle_priority(stack, limit, pump, until, first=open_recorder)
+        else:
+            open_recorder()
+            stack.wait(limit, on_tick=pump, until=until)
     finally:
         # the companion may still be landing when the plant ends; give it a moment
         comp = stack.programs.get("companion")
@@ -636,6 +646,44 @@ def run(
     summary["force_model_n"] = float(pose.force_n)
     (out / "summary.json").write_text(json.dumps(json_safe(summary), indent=2) + "\n")
     return RunResult(summary, codes, out, {n: p.lines for n, p in stack.programs.items()})
+
+
+def _wait_at_idle_priority(
+    stack: Stack,
+    limit: float,
+    pump: Callable[[], None],
+    until: str,
+    first: Callable[[], None] | None = None,
+) -> None:
+    """``stack.wait`` with its pump (the record tails, the Rerun logging, the progress line) in
+    a thread of scheduling policy SCHED_IDLE, while the programs of a pinned lockstep run keep
+    both CPUs busy: the launcher then works in their idle moments instead of taking turns with
+    them (README "Speed").  Nothing waits for the launcher, so it only falls behind and catches up; the main
+    thread keeps its policy (the programs of a later run are its children and inherit it, and an
+    unprivileged process cannot leave SCHED_IDLE again). ``first`` runs in the worker first."""
+    err: list[BaseException] = []
+
+    def body() -> None:
+        with contextlib.suppress(AttributeError, OSError):  # not Linux, or not allowed
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        try:
+            if first is not None:
+                first()
+            stack.wait(limit, on_tick=pump, until=until)
+        except BaseException as exc:  # handed to the caller's thread
+            err.append(exc)
+
+    worker = threading.Thread(target=body, name="udt-sitl-pump", daemon=True)
+    worker.start()
+    try:
+        while worker.is_alive():
+            worker.join(0.25)
+    except BaseException:
+        stack.stop()  # Ctrl-C: the programs end, and with the plant the worker's wait
+        worker.join(10.0)
+        raise
+    if err:
+        raise err[0]
 
 
 # ---- command line ---------------------------------------------------------------------------
