@@ -23,6 +23,7 @@ import argparse
 import json
 import os
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -72,11 +73,9 @@ def stack(
     last = [0.0]
 
     def sample(st: Stack) -> None:
-        # every 0.2 s, each program's own process only (its pid is the Python interpreter): a
-        # scan of /proc for children at every 50 ms look cost the launcher ~60 us per tick
+        # each program's own process only (its pid is the Python interpreter): a scan of /proc
+        # for children at every 50 ms look cost the launcher ~60 us per tick
         now = time.monotonic()
-        if now - last[0] < 0.2:
-            return
         last[0] = now
         mt = me.cpu_times()
         cpu["launcher"] = mt.user + mt.system
@@ -94,8 +93,33 @@ def stack(
                 pass
         samples.append((now, dict(cpu)))
 
+    # The looks come from a thread of this process every 0.2 s, not from the launcher's pump: the
+    # pump of a default run works at idle priority and may fall behind (idle_pump=True keeps
+    # that default although a `during` hook is given; the hook only hands over the Stack).
+    seen: list[Stack] = []
+    done = threading.Event()
+
+    def sampler() -> None:
+        while not done.wait(0.2):
+            if seen:
+                sample(seen[0])
+
+    th = threading.Thread(target=sampler, daemon=True)
+    th.start()
     t0 = time.monotonic()
-    res = run(s, out, record=record, during=sample, lockstep=lockstep, pin_cpus=pin_cpus)
+    try:
+        res = run(
+            s,
+            out,
+            record=record,
+            during=lambda st: seen.append(st) if not seen else None,
+            lockstep=lockstep,
+            pin_cpus=pin_cpus,
+            idle_pump=True,
+        )
+    finally:
+        done.set()
+        th.join()
     sm = res.summary
     sim_s = sm["sim_time_s"]
     # CPU while sim time ran: from the last look before start-up ended to the last look

@@ -130,6 +130,9 @@ def _entry(module: str) -> list[str]:
     return [sys.executable, "-c", f"import sys; from {module} import main; sys.exit(main())"]
 
 
+_STATUS_T = re.compile(r"udt-sim: t=\s*([0-9.]+) s")
+
+
 def cpu_plan(cpus: set[int] | None = None) -> dict[str, int]:
     """Which CPU each program is pinned to in a lockstep run ({} when there is only one).
 
@@ -154,6 +157,9 @@ class Program:
     proc: subprocess.Popen[str] | None = None
     lines: list[str] = field(default_factory=list)
     returncode: int | None = None
+    #: (wall clock on arrival, sim time s) of the plant's once-a-sim-second status lines: the
+    #: reader thread stamps them as they come, whatever the pump's priority
+    status: list[tuple[float, float]] = field(default_factory=list)
 
     @property
     def pid(self) -> int:
@@ -262,8 +268,13 @@ class Stack:
     def _reader(self, prog: Program) -> None:
         assert prog.proc is not None and prog.proc.stdout is not None
         out: IO[str] = prog.proc.stdout
+        status = prog.status if prog.name == "plant" else None
         for line in out:
             line = line.rstrip("\n")
+            if status is not None and line.startswith("udt-sim: t="):
+                m = _STATUS_T.match(line)
+                if m:
+                    status.append((time.monotonic(), float(m.group(1))))
             prog.lines.append(line)
             self.events.put((prog.name, line))
         self.events.put((prog.name, "\x00exit"))
@@ -521,8 +532,14 @@ def run(
     until: str = "mission",
     lockstep: str = "pipelined",
     pin_cpus: bool = True,
+    idle_pump: bool | None = None,
 ) -> RunResult:
-    """One whole run; refuses an infeasible pose before anything starts (ModelError)."""
+    """One whole run; refuses an infeasible pose before anything starts (ModelError).
+
+    idle_pump: the launcher's own work of a pinned lockstep run at idle priority
+    (``_wait_at_idle_priority``); it may then fall behind the run by seconds of sim time and
+    catch up. None (the default) means yes unless ``during`` is given: a hook that acts on the
+    live run (a test killing a program in a mission phase) needs the phase as it happens."""
     t_wall0 = time.monotonic()  # wall_time_s and the start-up include the checks below
     pose = desired_pose(scenario)  # raises before flight
     from udt_sitl.mission import plan_mission
@@ -604,7 +621,9 @@ def run(
             if wall_timeout_s is not None
             else max(120.0, scenario.run.duration_s * (2.0 / speed if realtime else 1.0) + 120.0)
         )
-        if stack.cpus and not spawn:
+        if idle_pump is None:
+            idle_pump = during is None
+        if stack.cpus and not spawn and idle_pump:
             # the recorder opened in the idle worker: the Rerun SDK's threads inherit its policy
             # (not with --spawn: the viewer would inherit it too)
             _wait_at_idle_priority(stack, limit, pump, until, first=open_recorder)
@@ -636,10 +655,21 @@ def run(
     )
     # Start-up (imports, PyBullet, the rendezvous) apart from the running loop: the launcher
     # looks at the record files every 50 ms, so both are good to about that.
-    t_run0 = t_first_sim[0] if t_first_sim[0] is not None else t_wall0
-    summary["wall_startup_s"] = t_run0 - t_wall0
-    running = wall - (t_run0 - t_wall0)
-    summary["rtf_running"] = summary["sim_time_s"] / running if running > 0 else float("nan")
+    plant = stack.programs.get("plant")
+    st = plant.status if plant is not None else []
+    if len(st) >= 2 and st[-1][0] > st[0][0]:
+        # The loop's own rate: sim time between the plant's first and last status lines over
+        # the wall time between their arrival (start-up and shut-down apart); start-up ends
+        # where that rate puts sim time 0.
+        (w0, s0), (w1, s1) = st[0], st[-1]
+        rate = (s1 - s0) / (w1 - w0)
+        summary["rtf_running"] = rate
+        summary["wall_startup_s"] = max(0.0, w0 - s0 / rate - t_wall0)
+    else:  # too short a run for two status lines: from the records' first sim time to the end
+        t_run0 = t_first_sim[0] if t_first_sim[0] is not None else t_wall0
+        summary["wall_startup_s"] = t_run0 - t_wall0
+        running = wall - (t_run0 - t_wall0)
+        summary["rtf_running"] = summary["sim_time_s"] / running if running > 0 else float("nan")
     summary["returncodes"] = codes
     summary["lockstep"] = "realtime" if realtime else stack.lockstep
     summary["cpus"] = stack.cpus
