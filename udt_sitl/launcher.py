@@ -139,15 +139,20 @@ def cpu_plan(cpus: set[int] | None = None) -> dict[str, int]:
     In the pipelined lockstep the plant and the autopilot compute at the same time, but a
     socket wake-up is a "sync" wake-up: Linux puts the woken program on the waker's CPU, so
     unpinned the two take turns on one CPU while the other idles (measured on 2 CPUs: 9-12x
-    unpinned, 13-14x pinned). The plant (the bigger share) gets a CPU of its own; the companion
-    shares the autopilot's, or has a third one if there is one.
+    unpinned, 13-14x pinned). The plant (the bigger share) gets a CPU of its own, the autopilot
+    another; the companion a third one if there is one, else it is left to the kernel: pinned
+    to the autopilot's CPU its start-up (the filterpy import, ~1.3 s) competed with the
+    autopilot's for that one CPU (case 3 start to end 8.0x pinned, 8.6x not; the same loop
+    rate), and --share-cpu has it yield wherever it runs.
     """
     if cpus is None:
         cpus = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
     c = sorted(cpus)
     if len(c) < 2:
         return {}
-    return {"plant": c[0], "autopilot": c[1], "companion": c[2] if len(c) > 2 else c[1]}
+    if len(c) == 2:
+        return {"plant": c[0], "autopilot": c[1]}
+    return {"plant": c[0], "autopilot": c[1], "companion": c[2]}
 
 
 @dataclass
@@ -334,9 +339,10 @@ class Stack:
         argv = [*_entry("udt_sitl.offboard"), "--connect", conn, "--autopilot", dialect]
         argv += ["--scenario", str(self.scenario_file), "--record-to", str(self.files["companion"])]
         argv += ["--summary-out", str(self.out / "companion.json")]
-        if self.cpus and self.cpus.get("companion") == self.cpus.get("autopilot"):
-            # one CPU for both (2 CPUs): the companion yields between the stages of its step, so
-            # the autopilot's next tick does not wait for the whole ~0.3 ms step (README "Speed")
+        if self.cpus and "companion" not in self.cpus:
+            # no CPU of its own (2 CPUs): the companion yields between the stages of its step,
+            # so the autopilot's (or the plant's) next tick does not wait for the whole ~0.3 ms
+            # step (README "Speed")
             argv.append("--share-cpu")
         self._spawn("companion", argv)
 

@@ -1,6 +1,7 @@
-"""Sharing a CPU in lockstep (README "Speed"): on 2 CPUs the companion runs on the autopilot's
-CPU, and its ~0.3 ms control step (one per 20 ms of sim time) would hold up the autopilot's
-next tick, which the plant needs within one tick. With ``--share-cpu`` the companion yields
+"""Sharing a CPU in lockstep (README "Speed"): on 2 CPUs the plant and the autopilot have one
+each and the companion none; its ~0.3 ms control step (one per 20 ms of sim time) would hold up
+the next tick of whichever program it shares a CPU with, and the plant needs the autopilot's
+answer within one tick. With ``--share-cpu`` the companion yields
 between the stages of the step. These tests check the wiring and that the yields change no
 output; the end-to-end determinism test (pinned, so yielding, against unpinned, so not) checks
 that a whole run stays the same.
@@ -74,10 +75,10 @@ def test_share_cpu_is_a_flag_of_udt_offboard() -> None:
 @pytest.mark.parametrize(
     ("plan", "realtime", "expect"),
     [
-        ({"plant": 0, "autopilot": 1, "companion": 1}, False, True),  # 2 CPUs: shared
+        ({"plant": 0, "autopilot": 1}, False, True),  # 2 CPUs: the companion has none
         ({"plant": 0, "autopilot": 1, "companion": 2}, False, False),  # a CPU of its own
         ({}, False, False),  # unpinned (--no-pin, or 1 CPU)
-        ({"plant": 0, "autopilot": 1, "companion": 1}, True, False),  # realtime: no plan
+        ({"plant": 0, "autopilot": 1}, True, False),  # realtime: no plan
     ],
 )
 def test_the_launcher_asks_for_it_only_when_the_cpu_is_shared(
@@ -93,6 +94,12 @@ def test_the_launcher_asks_for_it_only_when_the_cpu_is_shared(
     monkeypatch.setattr(st, "_spawn", lambda name, argv, cwd=None: argvs.setdefault(name, argv))
     st._start_companion()
     assert ("--share-cpu" in argvs["companion"]) is expect
+
+
+def test_cpu_plan() -> None:
+    assert launcher.cpu_plan({0}) == {}
+    assert launcher.cpu_plan({2, 5}) == {"plant": 2, "autopilot": 5}
+    assert launcher.cpu_plan({0, 1, 2, 3}) == {"plant": 0, "autopilot": 1, "companion": 2}
 
 
 def test_programs_share_the_launchers_session_in_their_own_process_group(tmp_path: Path) -> None:
