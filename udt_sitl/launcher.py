@@ -611,17 +611,19 @@ def run(
         if during is not None:
             during(stack)
 
-    try:
-        stack.start()
+    recorder_lock = threading.Lock()
 
-        def open_recorder() -> None:
-            nonlocal recorder
+    def open_recorder() -> None:
+        nonlocal recorder
+        with recorder_lock:  # the idle worker, or the end of an interrupted run
             if record and recorder is None:
                 # after the start: importing Rerun (~0.3 s) overlaps the programs' start-up
                 from udt_sitl.recorder import Recorder
 
                 recorder = Recorder(rrd, scenario, spawn=spawn)
 
+    try:
+        stack.start()
         limit = (
             wall_timeout_s
             if wall_timeout_s is not None
@@ -644,6 +646,9 @@ def run(
                 comp.proc.wait(timeout=5.0)
         stack.stop()
         wall = time.monotonic() - t_wall0
+        if stack.programs:
+            # interrupted before the idle worker opened it: the recording still gets what ran
+            open_recorder()
         pump_final = [tl.read() for tl in tails.values()]
         for new in pump_final:
             records.extend(new)
@@ -698,6 +703,10 @@ def _wait_at_idle_priority(
     thread keeps its policy (the programs of a later run are its children and inherit it, and an
     unprivileged process cannot leave SCHED_IDLE again). ``first`` runs in the worker first."""
     err: list[BaseException] = []
+    # The end is waited for on an Event, not Thread.join: a KeyboardInterrupt inside join()
+    # makes CPython 3.11 release the running thread's state lock and take it for ended
+    # (bpo-45274), and the caller's clean-up would then race the worker's last pump.
+    done = threading.Event()
 
     def body() -> None:
         with contextlib.suppress(AttributeError, OSError):  # not Linux, or not allowed
@@ -708,15 +717,17 @@ def _wait_at_idle_priority(
             stack.wait(limit, on_tick=pump, until=until)
         except BaseException as exc:  # handed to the caller's thread
             err.append(exc)
+        finally:
+            done.set()
 
     worker = threading.Thread(target=body, name="udt-sitl-pump", daemon=True)
     worker.start()
     try:
-        while worker.is_alive():
-            worker.join(0.25)
+        while not done.wait(0.25):
+            pass
     except BaseException:
         stack.stop()  # Ctrl-C: the programs end, and with the plant the worker's wait
-        worker.join(10.0)
+        done.wait(30.0)
         raise
     if err:
         raise err[0]
@@ -826,7 +837,25 @@ def run_from_args(args: argparse.Namespace) -> int:
     if args.realtime and not (0.01 <= args.speed <= 1000):
         raise ScenarioError("--speed", args.speed, "valid range is [0.01, 1000]")
     print(f"udt-sitl: {s.name}: beta {s.surface.beta_deg:g} deg, run folder {out}", file=sys.stderr)
-    res = run(
+    try:
+        res = _run_args(s, out, args)
+    except KeyboardInterrupt:
+        # run() has stopped the programs and closed the recording on its way out
+        print(
+            f"udt-sitl: interrupted; the records and the recording so far are in {out}",
+            file=sys.stderr,
+        )
+        return 130
+    if args.json:
+        print(json.dumps(json_safe(res.summary)))
+    else:
+        print_summary(res.summary)
+        print(f"wrote {res.out_dir / 'summary.json'} and {res.summary['recording']}")
+    return 0 if res.summary["mission_ok"] else 1
+
+
+def _run_args(s: Scenario, out: Path, args: argparse.Namespace) -> RunResult:
+    return run(
         s,
         out,
         autopilot=args.autopilot,
@@ -839,12 +868,6 @@ def run_from_args(args: argparse.Namespace) -> int:
         echo=(lambda line: print(line, file=sys.stderr)) if args.verbose else None,
         progress=lambda line: print(f"udt-sitl: {line}", file=sys.stderr, flush=True),
     )
-    if args.json:
-        print(json.dumps(json_safe(res.summary)))
-    else:
-        print_summary(res.summary)
-        print(f"wrote {res.out_dir / 'summary.json'} and {res.summary['recording']}")
-    return 0 if res.summary["mission_ok"] else 1
 
 
 def demo(args: argparse.Namespace) -> int:

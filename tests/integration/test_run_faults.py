@@ -21,7 +21,7 @@ import pytest
 
 from firmware_interface.scenario import load_case
 from firmware_interface.tap import read_records, series
-from udt_sitl.launcher import Stack, apply_overrides, free_port, run
+from udt_sitl.launcher import Stack, Tail, apply_overrides, free_port, run
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -230,3 +230,41 @@ def test_flood_of_junk_changes_nothing(tmp_path: Path) -> None:
         and ("bad" in r["p"] or "malformed" in r["p"] or "unknown" in r["p"])
     ]
     assert bad and float(np.max(bad)) > 0
+
+
+def test_ctrl_c_stops_the_run_and_leaves_a_readable_recording(tmp_path: Path) -> None:
+    """SIGINT to `udt-sitl run` mid-mission (Ctrl-C at the terminal; the launcher's pump runs in
+    an idle-priority thread then): exit 130 with one line saying where the records are, no
+    program left running, and the recording and records so far readable."""
+    import os
+    import signal
+    import time
+
+    import psutil
+
+    out = tmp_path / "int"
+    cmd = [sys.executable, "-m", "udt_sitl.cli", "run", "--case", "3", "--out", str(out)]
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        # wait on the event (the plant's records past 3 s of sim time), bounded in wall time
+        deadline = time.monotonic() + 120.0
+        tail = Tail(out / "plant.jsonl")  # the new complete lines at each look
+        seen = False
+        while time.monotonic() < deadline and p.poll() is None and not seen:
+            seen = any(r.get("t", 0) >= 3_000_000 for r in tail.read())
+        assert seen, "sim time never reached 3 s"
+        children = psutil.Process(p.pid).children(recursive=True)
+        assert len(children) >= 3
+        os.kill(p.pid, signal.SIGINT)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 130, err
+    assert f"interrupted; the records and the recording so far are in {out}" in err
+    assert "Traceback" not in err, err
+    _gone, alive = psutil.wait_procs(children, timeout=10)
+    assert not alive, alive
+    assert (out / "recording.rrd").exists(), (err, sorted(x.name for x in out.iterdir()))
+    ents = read_rrd_entities(out / "recording.rrd")
+    assert "/world/body" in ents
