@@ -664,8 +664,7 @@ def run(
         recording=str(rrd) if record else "",
         mission_exit_ok=codes.get("companion") == 0,
     )
-    # Start-up (imports, PyBullet, the rendezvous) apart from the running loop: the launcher
-    # looks at the record files every 50 ms, so both are good to about that.
+    # Start-up (imports, PyBullet, the rendezvous) apart from the running loop.
     plant = stack.programs.get("plant")
     st = plant.status if plant is not None else []
     if len(st) >= 2 and st[-1][0] > st[0][0]:
@@ -699,9 +698,10 @@ def _wait_at_idle_priority(
     """``stack.wait`` with its pump (the record tails, the Rerun logging, the progress line) in
     a thread of scheduling policy SCHED_IDLE, while the programs of a pinned lockstep run keep
     both CPUs busy: the launcher then works in their idle moments instead of taking turns with
-    them (README "Speed").  Nothing waits for the launcher, so it only falls behind and catches up; the main
-    thread keeps its policy (the programs of a later run are its children and inherit it, and an
-    unprivileged process cannot leave SCHED_IDLE again). ``first`` runs in the worker first."""
+    them (README "Speed"). Nothing waits for the launcher, so it only falls behind and catches
+    up. The main thread keeps its policy: the programs of a later run are its children and
+    would inherit it, and an unprivileged process cannot leave SCHED_IDLE again. ``first``
+    runs in the worker before the wait."""
     err: list[BaseException] = []
     # The end is waited for on an Event, not Thread.join: a KeyboardInterrupt inside join()
     # makes CPython 3.11 release the running thread's state lock and take it for ended
