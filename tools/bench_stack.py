@@ -70,13 +70,11 @@ def stack(
     samples: list[tuple[float, dict[str, float]]] = []  # (wall, cpu so far) per look
     me = psutil.Process()
     procs: dict[str, psutil.Process] = {}
-    last = [0.0]
 
     def sample(st: Stack) -> None:
         # each program's own process only (its pid is the Python interpreter): a scan of /proc
         # for children at every 50 ms look cost the launcher ~60 us per tick
         now = time.monotonic()
-        last[0] = now
         mt = me.cpu_times()
         cpu["launcher"] = mt.user + mt.system
         for name, prog in st.programs.items():

@@ -120,7 +120,7 @@ class OffboardNode:
         self.hb = HeartbeatMonitor(HEARTBEAT_TIMEOUT_US)
         self.rotors = RotorModel(scenario.vehicle)
         #: Called between the stages of a control step (see ``--share-cpu``): a no-op, or
-        #: os.sched_yield when the node shares a CPU with the autopilot in a lockstep run.
+        #: os.sched_yield when the node has no CPU of its own in a lockstep run.
         self.yield_cpu: Callable[[], None] = _no_yield
         self._t_prev_us: int | None = None
         self.control_hz = scenario.companion.control_rate_hz
@@ -494,8 +494,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--share-cpu",
         action="store_true",
         help="yield the CPU between the stages of each control step (a lockstep run in which "
-        "the node shares a CPU with the autopilot: the autopilot's next tick need not wait "
-        "for the whole step)",
+        "the node has no CPU of its own: the plant's or the autopilot's next tick need not "
+        "wait for the whole step)",
     )
     ap.add_argument(
         "--wait-timeout",
