@@ -398,6 +398,15 @@ class AutopilotConfig:
         "the next HIGHRES_IMU tick, the sim running on while the companion computes (one "
         "companion period of latency); false: from the tick after it, the sim waiting",
     )
+    sim_busy_polls: int = _p(
+        100,
+        "",
+        0,
+        100_000,
+        "pipelined companion lockstep: non-blocking reads of the simulator link, each after a "
+        "sched_yield, before the autopilot sleeps in select() for the next HIL_SENSOR "
+        "(0: sleep at once)",
+    )
     # Well below run.lockstep_timeout_s: when the companion dies the autopilot must give up on
     # it (and fly its failsafe) before the plant gives up on the autopilot.
     companion_timeout_s: float = _p(

@@ -14,6 +14,7 @@ and the exit report; control never reads it.
 from __future__ import annotations
 
 import math
+import os
 import select
 import struct
 import sys
@@ -130,6 +131,7 @@ class Autopilot:
         self.pos_ctl = PositionController(sc.mass_total_kg, self.mixer.thrust_max_n, g, self.params)
         self.lockstep_companion = lockstep_companion or sc.autopilot.companion_lockstep
         self.companion_pipeline = sc.autopilot.companion_pipeline
+        self.sim_busy_polls = sc.autopilot.sim_busy_polls
         self.companion_timeout_s = sc.autopilot.companion_timeout_s
         self.tap = Tap(record_to, source="autopilot")
         # state
@@ -640,6 +642,8 @@ class Autopilot:
         # not depend on when it arrived: the run stays deterministic.
         gated = [fd for fd in all_fds if not self.servers or fd != self.servers[0].link.fileno()]
         by_fd = {s.link.fileno(): s for s in self.servers}
+        polls = self.sim_busy_polls
+        yield_cpu = getattr(os, "sched_yield", _no_yield)
         from firmware_interface.autopilot.sim_side import SimClosedError
 
         try:
@@ -649,6 +653,16 @@ class Autopilot:
                 # ahead): read first, select only when it is not. The other links are looked at
                 # with each HIGHRES_IMU (_after_tick) as well.
                 frames = sim.read() if pipelined else []
+                if not frames and pipelined:
+                    # Busy-poll for it a while: it is due within about one plant step, and a
+                    # sleep in select() costs a wake-up every tick (on a VM an idle vCPU halts,
+                    # and waking it takes an IPI and a VM exit). The sched_yield before each
+                    # read hands the CPU to the companion whenever it has work (README "Speed").
+                    for _ in range(polls):
+                        yield_cpu()
+                        frames = sim.read()
+                        if frames:
+                            break
                 if not frames:
                     r, _, _ = select.select(gated if pipelined else all_fds, [], [], 1.0)
                     for fd in r:
@@ -811,6 +825,10 @@ _TRUTH_LINES = (
     '{{"t":{0},"p":"autopilot/est/pos_err_m","v":{2}}}\n'
 )
 _float_repr = float.__repr__
+
+
+def _no_yield() -> None:
+    return None
 
 
 def _tap_lines(fmt: str, t: int, values: tuple[float, ...], *ints: int) -> str | None:

@@ -339,12 +339,23 @@ class StampingCompanion(Companion):
         super().handle(m)
 
 
-@pytest.mark.parametrize("pipelined", [True, False])
-def test_which_tick_a_companion_answer_applies_from(run_dir: Path, pipelined: bool) -> None:
+@pytest.mark.parametrize(
+    "pipelined, toml",
+    [
+        (True, ""),
+        (True, "sim_busy_polls = 0\n"),
+        (False, "companion_pipeline = false\n"),
+    ],
+    ids=["pipelined", "pipelined-no-busy-poll", "exact"],
+)
+def test_which_tick_a_companion_answer_applies_from(
+    run_dir: Path, pipelined: bool, toml: str
+) -> None:
     """Companion lockstep timing (docs/INTERFACES.md): the answer to the HIGHRES_IMU of t_k
     applies from the next HIGHRES_IMU tick t_k + 20 ms when pipelined, from the tick after
-    t_k (t_k + 4 ms) otherwise; the same at every tick of a run (determinism)."""
-    procs, port = launch(run_dir, "" if pipelined else "companion_pipeline = false\n")
+    t_k (t_k + 4 ms) otherwise; the same at every tick of a run (determinism), whether the
+    autopilot busy-polls for the next HIL_SENSOR (autopilot.sim_busy_polls) or sleeps."""
+    procs, port = launch(run_dir, toml)
     comp = StampingCompanion(port)
     try:
         comp.take_off(climb_s=1.0)
