@@ -164,6 +164,23 @@ class ArmConfig:
     )
     joint_offset_m: float = _p(0.05, "m", -1.0, 1.0, "joint position on body +Z (up) from the CoG")
     tip_radius_m: float = _p(0.01, "m", 0.001, 0.1, "radius of the tool-tip collision sphere")
+    tip_stiffness_n_m: float = _p(
+        3.0e4,
+        "N/m",
+        0.0,
+        1.0e7,
+        "tool-tip contact stiffness (a compliant tip, 33 um per N; 0 = PyBullet's rigid "
+        "contact, whose impulse alternates from one physics step to the next under a steady "
+        "load: sim/README.md)",
+    )
+    tip_damping_ratio: float = _p(
+        1.0,
+        "",
+        0.0,
+        10.0,
+        "damping ratio of the tip contact: damping 2 zeta sqrt(k m_t) with the vehicle's total "
+        "mass m_t on the tip's spring",
+    )
     link_radius_m: float = _p(0.008, "m", 0.001, 0.1, "link radius (geometry and inertia)")
     alpha_min_deg: float = _p(-90.0, "deg", -180.0, 0.0, "joint lower limit")
     alpha_max_deg: float = _p(90.0, "deg", 0.0, 180.0, "joint upper limit")
@@ -187,6 +204,10 @@ class ArmConfig:
     @property
     def total_reach_m(self) -> float:
         return self.length_m + self.tip_radius_m
+
+    def tip_damping_n_s_m(self, mass_total_kg: float) -> float:
+        """Contact damping c = 2 zeta sqrt(k m_t) of the compliant tip (N s/m)."""
+        return 2.0 * self.tip_damping_ratio * math.sqrt(self.tip_stiffness_n_m * mass_total_kg)
 
 
 @dataclass(frozen=True)

@@ -197,4 +197,18 @@ def load_world(scenario: Scenario, client: int) -> WorldIds:
             restitution=1.0 if link == arm_link else 0.0,
             physicsClientId=cid,
         )
+    a = scenario.arm
+    if a.tip_stiffness_n_m > 0.0:
+        # A compliant tool tip (spring-damper normal contact; Bullet turns k and c into the
+        # contact's ERP and CFM each step). PyBullet's default rigid contact, pressed with a
+        # steady force, settles into a period-2 limit cycle of the solver: the normal impulse
+        # alternates by ~0.14 N from one 1 ms step to the next around the right mean, and a
+        # truth sampled at a step shows +-8 % at 0.85 N (sim/README.md "Contact").
+        pb.changeDynamics(
+            body,
+            arm_link,
+            contactStiffness=a.tip_stiffness_n_m,
+            contactDamping=a.tip_damping_n_s_m(scenario.mass_total_kg),
+            physicsClientId=cid,
+        )
     return WorldIds(cid, body, arm_link, arm_link, surface, ground)

@@ -68,6 +68,20 @@ def test_other_feasible_poses(
     check_interaction(run(s, tmp_path / "run").summary)
 
 
+def test_small_force_settles_on_the_compliant_tip(tmp_path: Path) -> None:
+    # f_E^d 0.85 N: the 5 % settle band is +-0.042 N. PyBullet's rigid contact, pressed like this,
+    # falls into a period-2 limit cycle of its solver (the normal impulse alternating by ~0.14 N
+    # from one 1 ms step to the next) and a truth sampled at one step leaves the band again and
+    # again (settle 6.6-8.1 s or never, seeds 1-3); the compliant tip (sim/README.md "Contact")
+    # settles in 1.7-2.2 s. Seed 3: its accelerometer bias walks little between the observer's
+    # hover calibration and the hold, so what this run sees is the contact (with seeds 1 and 2
+    # the walk alone puts the steady force 1.5-1.9 % high, README "six paper cases").
+    s = apply_overrides(load_case(3), beta_deg=-63.1, roll_deg=-5.5, seed=3)
+    sm = run(s, tmp_path / "run", record=False).summary
+    assert sm["force_desired_n"] == pytest.approx(0.846, abs=0.001)
+    check_interaction(sm)
+
+
 @pytest.mark.parametrize("lockstep", ["pipelined", "exact"])
 def test_same_seed_same_run(tmp_path: Path, lockstep: str) -> None:
     # Both lockstep timings (docs/INTERFACES.md) are deterministic; the pinned and the unpinned

@@ -124,3 +124,50 @@ def test_no_contact_reports_zero_wrench_and_materials_are_set() -> None:
         assert info[2] == pytest.approx((0.007, 0.007, 0.012))  # inertia from the scenario
     finally:
         plant.close()
+
+
+def _held_depth_and_force(k: float) -> tuple[float, float]:
+    """Penetration (m, > 0 into the surface) and normal force after 4 s held at case 3's pose."""
+    sc = _scenario(-60.0, 0.0).override({"arm.tip_stiffness_n_m": k})
+    plant = Plant(sc, np.random.default_rng(1))
+    try:
+        phi = math.radians(-10.0)
+        alpha = -(math.radians(60.0) - abs(phi))
+        for _tr in _hold(plant, phi, alpha, 4.0):
+            pass
+        ids, cid = plant.ids, plant.client
+        cps = pb.getContactPoints(ids.surface, ids.body, -1, ids.arm_link, physicsClientId=cid)
+        assert len(cps) == 1
+        f_n = float(np.dot(plant.truth.force_w, sc.surface.normal_w))
+        return -float(cps[0][8]), f_n
+    finally:
+        plant.close()
+
+
+@pytest.mark.parametrize("k", [3.0e3, 1.0e4, 1.0e5])
+def test_compliant_tip_obeys_its_spring_law(k: float) -> None:
+    # The tip is a spring-damper (arm.tip_stiffness_n_m): held still, it sinks f_n / k deeper
+    # than the rigid contact does (Bullet keeps a rigid contact at its slop, 1e-5 m, not 0).
+    # 1 %: the hold loops' residual motion (their force changes by < 0.1 % over the last second)
+    rigid_depth, rigid_f = _held_depth_and_force(0.0)
+    depth, f_n = _held_depth_and_force(k)
+    assert f_n == pytest.approx(rigid_f, rel=0.001)  # the statics do not depend on compliance
+    assert depth - rigid_depth == pytest.approx(f_n / k, rel=0.01)
+
+
+def test_tip_contact_parameters_reach_the_engine() -> None:
+    sc = _scenario(-60.0, 0.3)
+    plant = Plant(sc, np.random.default_rng(1))
+    try:
+        ids, cid = plant.ids, plant.client
+        info = pb.getDynamicsInfo(ids.body, ids.arm_link, physicsClientId=cid)
+        k = sc.arm.tip_stiffness_n_m
+        # (contact damping, contact stiffness) are fields 8 and 9; c = 2 zeta sqrt(k m_t)
+        assert info[9] == k
+        assert info[8] == pytest.approx(
+            2.0 * sc.arm.tip_damping_ratio * math.sqrt(k * sc.mass_total_kg)
+        )
+        # the body box keeps Bullet's rigid contact (-1: no stiffness set) for the ground
+        assert pb.getDynamicsInfo(ids.body, -1, physicsClientId=cid)[8:10] == (-1.0, -1.0)
+    finally:
+        plant.close()
