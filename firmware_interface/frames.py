@@ -106,7 +106,11 @@ def rot_to_quat(R: ArrayLike) -> Vec:
         )
     if q[0] < 0.0:
         q = -q
-    return q / np.linalg.norm(q)
+    # The norm as a sequential sum in Python floats: numpy's norm of a 4-vector goes to the
+    # BLAS dot, whose summation order (and FMA) belongs to the CPU's kernel, so its last bit
+    # would differ from machine to machine.
+    w, x, y, z = q.tolist()
+    return q / math.sqrt(w * w + x * x + y * y + z * z)
 
 
 def euler_to_rot(roll: float, pitch: float, yaw: float) -> Vec:

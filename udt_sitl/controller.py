@@ -229,8 +229,8 @@ def attitude_setpoint_floats(
 ) -> list[float]:
     """``attitude_setpoint`` in plain floats (once per control step: frames' array forms and
     numpy's norm of a 4-vector cost ~30 us): ``euler_to_rot``, ``rot_to_quat`` (Shepperd),
-    the norm as the sequential sum numpy's dot makes of 4 elements, and the conjugation
-    (w, x, -y, -z), the same operations in the same order."""
+    its norm as the sequential sum of the 4 squares, and the conjugation (w, x, -y, -z), the
+    same operations in the same order (the same bits on any CPU, tested)."""
     cr, sr = math.cos(roll_rad), math.sin(roll_rad)
     cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
     cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
