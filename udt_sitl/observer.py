@@ -71,6 +71,7 @@ __all__ = [
     "rot_x",
     "rotational_model",
     "sample_from_wire",
+    "steady_posterior_covariance",
     "translational_model",
 ]
 
@@ -205,6 +206,55 @@ def kalman_update(x: Vec, P: Mat, z: Vec, H: Mat, R: Mat) -> tuple[Vec, Mat]:
     x = x + K @ y
     I_KH = np.eye(x.shape[0]) - K @ H
     return x, I_KH @ P @ I_KH.T + K @ R @ K.T
+
+
+def steady_posterior_covariance(
+    F: Mat, H: Mat, Q: Mat, R: Mat, tol: float = 1e-14, max_iter: int = 64
+) -> Mat | None:
+    """The covariance after an update once the Riccati recursion has converged, or None.
+
+    The prior P- is the stabilizing solution of the filter's discrete algebraic Riccati
+    equation P- = F P- F^T - F P- H^T (H P- H^T + R)^-1 H P- F^T + Q, i.e.
+    P- = F P- (I + G P-)^-1 F^T + Q with G = H^T R^-1 H, found by the structure-preserving
+    doubling algorithm (Chu, Fan, Lin 2005): A_0 = F^T, G_0 = G, H_0 = Q,
+    W = I + G_k H_k, A_k+1 = A_k W^-1 A_k, G_k+1 = G_k + A_k W^-1 G_k A_k^T,
+    H_k+1 = H_k + A_k^T H_k W^-1 A_k -> P- (quadratic convergence: ~10 iterations of 6x6 solves
+    where the recursion itself needs hundreds of steps). Not scipy.linalg.solve_discrete_are:
+    its LAPACK calls start OpenBLAS's worker threads, which then spin beside every later small
+    product of the process (+50 % CPU in the companion, measured). The posterior is the Joseph
+    form (I - K H) P- (I - K H)^T + K R K^T, K = P- H^T (H P- H^T + R)^-1, what filterpy's
+    update leaves in ``kf.P``: a filter started there is stationary from its first step.
+    None when the doubling does not converge (no stabilizing solution: an undetectable model).
+    """
+    n = F.shape[0]
+    eye = np.eye(n)
+    A = F.T.copy()
+    G = H.T @ np.linalg.solve(R, H)
+    X = Q.copy()
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverging doubling: None below
+        for _ in range(max_iter):
+            W = eye + G @ X
+            try:
+                WA = np.linalg.solve(W, A)
+                WG = np.linalg.solve(W, G)
+            except np.linalg.LinAlgError:
+                return None
+            X_new = X + A.T @ X @ WA
+            G = G + A @ WG @ A.T
+            A = A @ WA
+            if not (np.all(np.isfinite(X_new)) and np.all(np.isfinite(A))):
+                return None
+            done = float(np.abs(X_new - X).max()) <= tol * float(np.abs(X_new).max())
+            X = X_new
+            if done:
+                break
+        else:
+            return None
+    Pm = 0.5 * (X + X.T)
+    K = Pm @ H.T @ np.linalg.inv(H @ Pm @ H.T + R)
+    I_KH = eye - K @ H
+    P: Mat = I_KH @ Pm @ I_KH.T + K @ R @ K.T
+    return 0.5 * (P + P.T)
 
 
 def accel_force_w(accel_b: Vec, thrust_n: float, R_W_B: Mat, m_kg: float) -> Vec:
@@ -591,7 +641,8 @@ class _Inputs:
         t0, t1, t2 = tb0 - (ry * gz - rz * gy), tb1 - rz * gx, tb2 - -ry * gx
         f0, f1, f2 = rf0, rf1, rf2 + w
         if self._cal_end_us is not None:
-            # R^T f (a transposed view: numpy sums it in this order)
+            # R^T f as sequential 3-term sums (numpy's product of the transposed view may sum
+            # in another order, by the CPU's BLAS kernel: tested to rounding)
             self._cal_f += np.array(
                 [
                     r0[0] * f0 + r1[0] * f1 + r2[0] * f2,
@@ -821,12 +872,17 @@ class KalmanWrenchObserver(_Observer):
 
     ``steady_state_gain`` (default on) switches each filter to its converged gain once the
     covariance has settled (see ``_SteadyGain``); off, every sample runs filterpy's full
-    predict / update.
+    predict / update. ``stationary_start`` (default on): the covariances start, at the first
+    filter step, from their converged value for that sample period
+    (``steady_posterior_covariance``); off, from the first measurement's noise (R).
     """
 
-    def __init__(self, scenario: Scenario, steady_state_gain: bool = True) -> None:
+    def __init__(
+        self, scenario: Scenario, steady_state_gain: bool = True, stationary_start: bool = True
+    ) -> None:
         self.io = _Inputs(scenario)
         self.steady_state_gain = steady_state_gain
+        self.stationary_start = stationary_start
         self._ss_t = _SteadyGain()
         self._ss_r = _SteadyGain()
         ob = scenario.companion.observer
@@ -836,6 +892,7 @@ class KalmanWrenchObserver(_Observer):
         self.kf_t.H, self.kf_t.R = translational_measurement(self.io.m, ob.r_accel, ob.r_velocity)
         self.kf_r.H, self.kf_r.R = rotational_measurement(ob.r_gyro)
         self._dt_cached: float | None = None
+        self._stationary_pending = False  # set on the first sample: see _set_dt
         # The known inputs of the next prediction (ZOH), as floats.
         self._ut: list[float] = [0.0, 0.0, 0.0]
         self._ur: list[float] = [0.0, 0.0, 0.0]
@@ -863,6 +920,17 @@ class KalmanWrenchObserver(_Observer):
             dt, self.io.J, c.q_rate, c.q_torque
         )
         self._dt_cached = dt
+        if self._stationary_pending:
+            # The first filter step: start both covariances at their converged value for this
+            # sample period, so the gain is the steady one from the start (and _SteadyGain
+            # engages after its n samples). Started at R instead, the velocity block takes
+            # ~7 s (366 samples) to converge to 1e-10, and filterpy's full predict / update
+            # costs ~6x the fixed-gain step (tools/bench_companion.py).
+            self._stationary_pending = False
+            for kf in (self.kf_t, self.kf_r):
+                P = steady_posterior_covariance(kf.F, kf.H, kf.Q, kf.R)
+                if P is not None:
+                    kf.P = P
 
     def _filter(
         self, kf: KalmanFilter, ss: _SteadyGain, u: list[float], z: Sequence[float]
@@ -886,12 +954,14 @@ class KalmanWrenchObserver(_Observer):
         v0, v1, v2 = smp.v
         w0, w1, w2 = smp.w
         if not self.started:
-            # Start on the first sample: velocity and force as measured, wide force covariance.
+            # Start on the first sample: velocity and force as measured, the covariances those
+            # measurements have (R); the first filter step (_set_dt) puts the converged ones.
             self.kf_t.x = np.array([v0, v1, v2, *f_raw]).reshape(6, 1)
             self.kf_t.P = np.diag([self.cfg.r_velocity] * 3 + [io.m**2 * self.cfg.r_accel] * 3)
             self.kf_r.x = np.array([w0, w1, w2, 0.0, 0.0, 0.0]).reshape(6, 1)
             self.kf_r.P = np.diag([self.cfg.r_gyro] * 3 + [1.0] * 3)
             self.started = True
+            self._stationary_pending = self.stationary_start
             xt = self.kf_t.x.ravel().tolist()
             xr = self.kf_r.x.ravel().tolist()
         elif dt > 0.0:

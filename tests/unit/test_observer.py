@@ -31,6 +31,7 @@ from udt_sitl.observer import (
     rotational_input,
     rotational_measurement,
     rotational_model,
+    steady_posterior_covariance,
     translational_input,
     translational_measurement,
     translational_model,
@@ -210,6 +211,7 @@ def test_pure_and_class_kalman_agree() -> None:
     Fr, Br, Qr = rotational_model(DT, J, ob.q_rate, ob.q_torque)
     Hr, Rr = rotational_measurement(ob.r_gyro)
     xt = Pt = xr = Pr = None
+    first_step = True
     ut = ur = np.zeros(3)
     tau_rot = np.zeros(3)
     for t, a, g, v, q in synth(100, lambda k: np.array([0.0, 1.0, -0.8]) * (k > 30), rng, R, T):
@@ -222,6 +224,11 @@ def test_pure_and_class_kalman_agree() -> None:
             xr = np.concatenate([w_b, np.zeros(3)])
             Pr = np.diag([ob.r_gyro] * 3 + [1.0] * 3)
         else:
+            if first_step:
+                # the stationary start: the converged covariances at the first filter step
+                Pt = steady_posterior_covariance(Ft, Ht, Qt, Rt)
+                Pr = steady_posterior_covariance(Fr, Hr, Qr, Rr)
+                first_step = False
             xt, Pt = kalman_predict(xt, Pt, Ft, Qt, Bt, ut)
             xt, Pt = kalman_update(xt, Pt, np.concatenate([z_f, v_w]), Ht, Rt)
             xr, Pr = kalman_predict(xr, Pr, Fr, Qr, Br, ur)
@@ -350,11 +357,22 @@ def quat_to_R(q: np.ndarray) -> np.ndarray:
     return quat_to_rot(q / np.linalg.norm(q))
 
 
+def _rounding_equal(got: object, ref: object, scale: float) -> None:
+    # Where the reference is one of numpy's small products (R.T @ f, the 3-term dots of the
+    # bias and E-frame steps) numpy hands it to OpenBLAS, whose kernel is chosen per CPU
+    # (Haswell, SkylakeX, ...) and picks the summation order and FMA; the float forms sum in
+    # sequence. They then agree to the rounding of a 3-term dot and a rotation: 16 eps of the
+    # vector's size (|sum| <= sqrt(3) |f| per dot, each step rounding at most ~3 eps).
+    assert_allclose(got, ref, rtol=0.0, atol=16.0 * np.finfo(float).eps * max(scale, 1e-300))
+
+
 def test_float_forms_are_the_reference_forms_bit_for_bit() -> None:
-    # The observers' hot paths are written out in floats (speed, issue 6); they must give the
-    # very bits of the array reference forms (hybrid_step, translational_input,
-    # rotational_input, the D / bias / E-frame steps), not merely close numbers: the lockstep
-    # run is deterministic and its summary is compared run against run.
+    # The observers' hot paths are written out in floats (speed, issue 6); where the reference
+    # forms are element-wise (hybrid_step, translational_input, rotational_input, the D step)
+    # they must give the very bits, not merely close numbers. Where the reference is one of
+    # numpy's BLAS products (bias, E frame) the order of the sum belongs to the CPU's BLAS
+    # kernel: there they agree to rounding (_rounding_equal). A run on one machine is
+    # deterministic either way (its summary is compared run against run).
     from udt_sitl.observer import _Inputs, body_inputs_from_wire, hybrid_init, hybrid_step
 
     rng = np.random.default_rng(23)
@@ -365,6 +383,7 @@ def test_float_forms_are_the_reference_forms_bit_for_bit() -> None:
     ref = None
     tau_prev = np.zeros(3)
     io_ref = _Inputs(SC)
+    f_max = 0.0
     for k in range(300):
         t = 20_000 * (k + 1)
         a = rng.normal(0.0, 2.0, 3) + np.array([0.0, 0.0, -G])
@@ -412,16 +431,21 @@ def test_float_forms_are_the_reference_forms_bit_for_bit() -> None:
                 io_ref._cal_end_us = None
         bias_f = io_ref.bias_f_b if hyb.io.calibrated else np.zeros(3)
         bias_t = io_ref.bias_t_b if hyb.io.calibrated else np.zeros(3)
-        if hyb.io.calibrated:
-            assert np.array_equal(hyb.io.bias_f_b, io_ref.bias_f_b)
         f_ref, t_ref = contact_wrench(ref.force_w, ref.torque_b, R, d_f, d_t, bias_f, bias_t)
-        assert np.array_equal(est.force_w, f_ref)
+        f_size = float(np.linalg.norm(ref.force_w - d_f))
+        f_max = max(f_max, f_size)  # the bias is a mean of R^T f over the calibration
+        if hyb.io.calibrated:
+            _rounding_equal(hyb.io.bias_f_b, io_ref.bias_f_b, f_max)
+            assert np.array_equal(hyb.io.bias_t_b, io_ref.bias_t_b)
+            _rounding_equal(est.force_w, f_ref, 2.0 * f_max)
+        else:
+            assert np.array_equal(est.force_w, f_ref)
         assert np.array_equal(est.torque_b, t_ref)
         # the E frame as the array form of finish() computes it (R^T f, then R_x(alpha)^T)
         fb = R.T @ f_ref
         ca, sa = math.cos(alpha), math.sin(alpha)
         fe_ref = -np.array([fb[0], ca * fb[1] + sa * fb[2], -sa * fb[1] + ca * fb[2]])
-        assert np.array_equal(est.force_e, fe_ref)
+        _rounding_equal(est.force_e, fe_ref, 2.0 * f_max)
         assert_allclose(est.force_e, force_in_e(f_ref, R, alpha), atol=1e-12)
     assert hyb.io.calibrated
 
@@ -483,3 +507,52 @@ def test_sample_path_is_the_update_path_bit_for_bit() -> None:
             for name in ("force_w", "torque_b", "force_e", "raw_force_w"):
                 assert np.array_equal(getattr(e1, name), getattr(e2, name)), name
     assert pairs[0][1].calibrated and pairs[0][1]._ss_t.fast and pairs[0][1]._ss_r.fast
+
+
+def test_stationary_start_is_a_fixed_point_and_changes_no_force() -> None:
+    # The covariance the filters start from (at their first step) is the Riccati recursion's
+    # fixed point: filterpy's predict + update leave it where it is (1e-12 relative: round-off
+    # of 6x6 products), so the fixed gain engages after its 25 steady samples (not after the
+    # ~366 the velocity block needs from R to 1e-10).
+    ob = SC.companion.observer
+    F, B, Q = translational_model(DT, M_B, ob.q_velocity, ob.q_force)
+    H, Rm = translational_measurement(M_B, ob.r_accel, ob.r_velocity)
+    P = steady_posterior_covariance(F, H, Q, Rm)
+    assert P is not None
+    # against the plain recursion (filterpy's predict + update as pure functions) run from R
+    # for 1500 steps (~37 decades of its slowest mode): round-off. scipy's solve_discrete_are
+    # is not the reference here: it starts OpenBLAS's spinning threads in the test process.
+    Pp = Rm.copy()
+    for _ in range(1500):
+        _, Pp = kalman_predict(np.zeros(6), Pp, F, Q, B, np.zeros(3))
+        _, Pp = kalman_update(np.zeros(6), Pp, np.zeros(6), H, Rm)
+    assert_allclose(P, Pp, rtol=0, atol=1e-12 * float(np.abs(P).max()))
+    _, P_pred = kalman_predict(np.zeros(6), P, F, Q, B, np.zeros(3))
+    _, P_next = kalman_update(np.zeros(6), P_pred, np.zeros(6), H, Rm)
+    assert_allclose(P_next, P, rtol=1e-12, atol=1e-12 * float(np.abs(P).max()))
+    # No stabilizing solution (H sees nothing, F unstable): None, the caller keeps its P.
+    assert (
+        steady_posterior_covariance(2.0 * np.eye(2), np.zeros((1, 2)), np.eye(2), np.eye(1)) is None
+    )
+    rng = np.random.default_rng(5)
+    R = rot_x(math.radians(-6.0))
+    T = hover_thrust()
+    fast = KalmanWrenchObserver(SC)
+    ref = KalmanWrenchObserver(SC, steady_state_gain=False, stationary_start=False)
+    engaged = None
+    for k, (t, a, g, v, q) in enumerate(
+        synth(400, lambda k: np.array([0.0, 0.5, -0.3]) * (k > 200), rng, R, T)
+    ):
+        ea = fast.update(t, a, g, v, q, thrust_n=T, joint_rad=-0.8)
+        eb = ref.update(t, a, g, v, q, thrust_n=T, joint_rad=-0.8)
+        # Against the filter started at R: the force block of P starts within 0.3 % of its
+        # converged value anyway; the velocity block, which does differ, reaches the force
+        # estimate through a gain of ~7e-6. 1e-6 N is four orders below the accelerometer's
+        # noise on the force (~0.016 N per sample). The torque (~1e-6 N m apart in the first
+        # steps, then 0): 1e-5 N m is two orders below the estimate's own noise (~1.5e-3 N m).
+        assert_allclose(ea.force_w, eb.force_w, rtol=0, atol=1e-6)
+        assert_allclose(ea.torque_b, eb.torque_b, rtol=0, atol=1e-5)
+        if engaged is None and fast._ss_t.active and fast._ss_r.active:
+            engaged = k
+    # first sample: start; 1 + 25 filter steps with an unchanged covariance
+    assert engaged == 26
