@@ -7,8 +7,11 @@
   INTERFACES.md) and ODOMETRY when motion capture is on. Lockstep as PX4 expects: free-run
   until the first HIL_ACTUATOR_CONTROLS, then exactly one sensor period of physics per answer;
   no answer within ``run.lockstep_timeout_s`` stops the run with ``LockstepTimeoutError``.
-- ``ArduPilotBridge``: UDP server, one compact JSON reply per new servo packet, duplicates
-  skipped, a lower frame_count resets the world, each frame advances 1 / frame_rate of sim
+- ``ArduPilotBridge``: UDP server, one compact JSON reply per new servo packet, a duplicate
+  (ArduPilot re-sending a frame it got no reply to, about once a second) skipped the first time
+  and answered with the same reply from the second on (the first may have crossed the reply in
+  flight; a second means the reply was lost, and ArduPilot would wait for it forever), never
+  stepped; a lower frame_count resets the world, each frame advances 1 / frame_rate of sim
   time in whole physics steps (the physics rate stays fixed; the remainder carries over).
 
 Every incoming MAVLink message goes to its handler through one dispatch table; malformed bytes
@@ -687,6 +690,7 @@ class ArduPilotCounters:
     packets: int = 0
     replies: int = 0
     duplicates: int = 0
+    resent: int = 0  # duplicates answered with the cached reply (counted in replies too)
     malformed: int = 0
     resets: int = 0
     missed_frames: int = 0
@@ -716,6 +720,8 @@ class ArduPilotBridge:
         self.counters = ArduPilotCounters()
         self._sock: socket.socket | None = None
         self._last_count: int | None = None
+        self._last_reply: bytes | None = None
+        self._dup_run = 0  # re-sends of the current frame seen so far
         self._carry = 0.0
         self._servo_index = plant.scenario.arm.ardupilot_servo - 1
 
@@ -723,7 +729,7 @@ class ArduPilotBridge:
         """Link counters, one line (malformed packets are counted here, never raised)."""
         c = self.counters
         return (
-            f"packets={c.packets} replies={c.replies} duplicates={c.duplicates} "
+            f"packets={c.packets} replies={c.replies} duplicates={c.duplicates} resent={c.resent} "
             f"malformed={c.malformed} resets={c.resets} missed_frames={c.missed_frames}"
         )
 
@@ -781,7 +787,17 @@ class ArduPilotBridge:
             last = self._last_count
             if last is not None:
                 if pkt.frame_count == last:
-                    c.duplicates += 1  # ArduPilot re-sends while it waits: no second reply
+                    # ArduPilot re-sends a frame after ~1 s without a reply (SIM_JSON.cpp
+                    # recv_fdm), its frame counter unchanged. The first re-send may have
+                    # crossed our reply (the plant was held up): answering it too would leave
+                    # ArduPilot one reply ahead for good. A second one means the reply is lost:
+                    # the same reply again (same state and timestamp, no physics step).
+                    c.duplicates += 1
+                    self._dup_run += 1
+                    if self._dup_run >= 2 and self._last_reply is not None:
+                        c.resent += 1
+                        c.replies += 1
+                        sock.sendto(self._last_reply, addr)
                     continue
                 if pkt.frame_count < last:
                     c.resets += 1
@@ -793,6 +809,7 @@ class ArduPilotBridge:
                 elif pkt.frame_count > last + 1:
                     c.missed_frames += pkt.frame_count - last - 1
             self._last_count = pkt.frame_count
+            self._dup_run = 0
             pwm = pkt.pwm
             plant.set_motors(
                 (
@@ -808,7 +825,8 @@ class ArduPilotBridge:
             self.pacer.wait_until(plant.time_us + n * plant.dt_us)
             plant.advance(n)
             c.replies += 1  # counted first: a reply on the wire is always in the counters
-            sock.sendto(self._reply(), addr)
+            reply = self._last_reply = self._reply()
+            sock.sendto(reply, addr)
             for h in self.hooks:
                 h(plant)
 

@@ -121,7 +121,15 @@ def test_duplicates_unanswered_and_restart_resets(sim) -> None:
         last = ap.reply()
     assert last["position"][2] < -0.1  # lifted off (D up is negative)
     ap.send(300, [1700] * 4)  # duplicate of the last frame: ArduPilot re-sending while waiting
+    # the first re-send may have crossed the reply in flight: a second reply would leave
+    # ArduPilot one frame behind for good (it takes the next datagram as the next frame's)
     assert ap.reply(timeout=QUIET_S) is None
+    # a second re-send of the frame: the reply was lost (SIM_JSON.cpp re-sends every ~1 s
+    # and would wait forever): the same reply again, no physics step
+    ap.send(300, [1700] * 4)
+    assert ap.reply() == last
+    ap.send(300, [1000] * 4)  # a third: the same again (the frame's commands were used once)
+    assert ap.reply() == last
     ap.send(301, [1700] * 4)
     assert ap.reply()["timestamp"] == pytest.approx(last["timestamp"] + 0.001, abs=1e-12)
     ap.send(1)  # frame_count went back: ArduPilot restarted -> fresh world at t = 0
