@@ -30,6 +30,7 @@ from pymavlink.dialects.v20 import common as mav
 
 from firmware_interface.autopilot import commander as cmdr
 from firmware_interface.autopilot import params as prm
+from firmware_interface.dialects import int32_as_param_float, param_float_as_int32
 from firmware_interface.frames import ned_to_geodetic, rot_to_quat
 from firmware_interface.link import Dispatcher, Link
 
@@ -603,8 +604,13 @@ class OffboardServer:
 
     def _param_value(self, name: str, index: int) -> Any:
         v = prm.get_param(self.ap.params, name)
+        if prm.param_is_integer(name):
+            # PX4 sends an INT32 parameter as its bits in the float (bytewise encoding)
+            wire, ptype = int32_as_param_float(round(v)), mav.MAV_PARAM_TYPE_INT32
+        else:
+            wire, ptype = v, mav.MAV_PARAM_TYPE_REAL32
         return mav.MAVLink_param_value_message(
-            name.encode(), v, mav.MAV_PARAM_TYPE_REAL32, len(prm.PARAM_TABLE), index
+            name.encode(), wire, ptype, len(prm.PARAM_TABLE), index
         )
 
     def _on_param_request_list(self, msg: Any) -> None:
@@ -632,8 +638,17 @@ class OffboardServer:
         name = _param_id(msg.param_id)
         if name not in names:
             return  # PX4 ignores unknown names (the sender times out)
+        integer = prm.param_is_integer(name)
+        want = mav.MAV_PARAM_TYPE_INT32 if integer else mav.MAV_PARAM_TYPE_REAL32
+        if msg.param_type != want:
+            # as PX4's mavlink_parameters.cpp: a declared type unlike the parameter's own is
+            # refused with a message and no PARAM_VALUE
+            self._status(f"param types mismatch param: {name}", mav.MAV_SEVERITY_ERROR)
+            return
+        # INT32 values ride as their bits (bytewise encoding: PX4 copies the four bytes)
+        value = float(param_float_as_int32(msg.param_value)) if integer else msg.param_value
         try:
-            prm.set_param(self.ap.params, name, float(msg.param_value))
+            prm.set_param(self.ap.params, name, float(value))
         except prm.ParamError as exc:
             self._status(str(exc), mav.MAV_SEVERITY_WARNING)
         self.ap.on_params_changed()

@@ -95,6 +95,7 @@ class ParamSpec:
     lo: float
     hi: float
     scale: float = 1.0  # wire value = internal value / scale (degrees on the wire, rad inside)
+    integer: bool = False  # PX4 INT32 (bytewise on the wire, PROTOCOLS.md sec. 2) or FLOAT
 
 
 def _axes(names: tuple[str, str, str], attr: str, lo: float, hi: float) -> list[ParamSpec]:
@@ -117,7 +118,7 @@ PARAM_TABLE: tuple[ParamSpec, ...] = (
     ParamSpec("MPC_LAND_SPEED", "land_speed_m_s", None, 0.05, 5.0),
     ParamSpec("MIS_TAKEOFF_ALT", "takeoff_alt_m", None, 0.2, 50.0),
     ParamSpec("COM_OF_LOSS_T", "offboard_loss_timeout_s", None, 0.05, 30.0),
-    ParamSpec("COM_OBL_RC_ACT", "offboard_loss_action", None, 0.0, 5.0),
+    ParamSpec("COM_OBL_RC_ACT", "offboard_loss_action", None, 0.0, 5.0, integer=True),
     ParamSpec("COM_DISARM_LAND", "auto_disarm_s", None, 0.0, 60.0),
     ParamSpec("COM_DISARM_PRFLT", "preflight_disarm_s", None, 0.0, 600.0),
     ParamSpec("ATT_W_ACC", "est_att_gain", None, 0.0, 50.0),
@@ -128,6 +129,14 @@ PARAM_TABLE: tuple[ParamSpec, ...] = (
 assert all(len(p.name) <= 16 for p in PARAM_TABLE), "MAVLink param_id holds 16 characters"
 
 _BY_NAME = {p.name: p for p in PARAM_TABLE}
+
+
+def param_is_integer(name: str) -> bool:
+    """Whether the parameter is INT32 (as in PX4) rather than FLOAT."""
+    spec = _BY_NAME.get(name)
+    if spec is None:
+        raise ParamError(f"no parameter named {name!r}")
+    return spec.integer
 
 
 def param_names() -> list[str]:

@@ -39,8 +39,10 @@ __all__ = [
     "dialect_for_heartbeat",
     "get_dialect",
     "highres_imu",
+    "int32_as_param_float",
     "local_position_ned",
     "motor_outputs",
+    "param_float_as_int32",
     "pwm_to_unit",
     "scaled_imu",
 ]
@@ -227,6 +229,32 @@ def local_position_ned(msg: Msg) -> tuple[Vec3, Vec3]:
     return (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)
 
 
+MAV_PARAM_TYPE_INT32 = 6
+MAV_PARAM_TYPE_REAL32 = 9
+
+
+def int32_as_param_float(value: int) -> float:
+    """The float whose IEEE-754 single-precision bits are the int32 ``value``: MAVLink's
+    bytewise parameter encoding (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE), which PX4 uses.
+    PX4 stores PARAM_SET.param_value's four bytes as they are into an INT32 parameter
+    (``param_set(param, &set.param_value)``, mavlink_parameters.cpp): a plain ``float(4)`` would
+    store 1082130432."""
+    v = int(value)
+    if v != value or not -(2**31) <= v < 2**31:
+        raise DialectError(f"INT32 parameter value must be a 32-bit integer, got {value!r}")
+    raw = struct.pack("<i", v)
+    f: float = struct.unpack("<f", raw)[0]
+    if struct.pack("<f", f) != raw:  # a signalling-NaN pattern does not survive a float
+        raise DialectError(f"INT32 parameter value {v} has no float carrier on this platform")
+    return f
+
+
+def param_float_as_int32(value: float) -> int:
+    """The int32 a bytewise-encoded PARAM_VALUE / PARAM_SET float carries (PX4)."""
+    i: int = struct.unpack("<i", struct.pack("<f", value))[0]
+    return i
+
+
 class Dialect(ABC):
     """The offboard conversation with one autopilot family. Subclasses fix the mode numbers,
     the attitude setpoint rules and the arm servo command."""
@@ -236,6 +264,9 @@ class Dialect(ABC):
     offboard_mode: str = ""  # the mode in which SET_ATTITUDE_TARGET flies the vehicle
     imu_message: str = "HIGHRES_IMU"
     motor_message: str = "ACTUATOR_OUTPUT_STATUS"
+    #: how an INT32 parameter rides in PARAM_SET / PARAM_VALUE's float: "bytewise" (PX4: the
+    #: int's bits) or "c_cast" (ArduPilot: the number, converted)
+    param_encoding: str = "c_cast"
 
     def __init__(self, mav: mavlink2.MAVLink | None = None, target: TargetLike = None) -> None:
         self.mav = mav if mav is not None else _BUILDER
@@ -407,14 +438,27 @@ class Dialect(ABC):
     def param_set(
         self, name: str, value: float, target: TargetLike = None, *, integer: bool = True
     ) -> Msg:
-        """PARAM_SET of one parameter (MAV_PARAM_TYPE_INT32 or REAL32)."""
+        """PARAM_SET of one parameter (MAV_PARAM_TYPE_INT32 or REAL32); an INT32 value in the
+        firmware's encoding (``param_encoding``)."""
         t = self._t(target)
         raw = name.encode("ascii")
         if len(raw) > 16:
             raise DialectError(f"parameter name {name!r} is longer than 16 characters")
+        if integer:
+            v = _finite(name, value)
+            if v != int(v):
+                raise DialectError(f"{name}: INT32 value must be an integer, got {value!r}")
+            wire = int32_as_param_float(int(v)) if self.param_encoding == "bytewise" else v
+            return self.mav.param_set_encode(t.system, t.component, raw, wire, MAV_PARAM_TYPE_INT32)
         return self.mav.param_set_encode(
-            t.system, t.component, raw, float(value), 6 if integer else 9
+            t.system, t.component, raw, _finite(name, value), MAV_PARAM_TYPE_REAL32
         )
+
+    def param_value(self, param_value: float, param_type: int) -> float:
+        """The number a PARAM_VALUE (or PARAM_SET) float carries, in this firmware's encoding."""
+        if param_type == MAV_PARAM_TYPE_INT32 and self.param_encoding == "bytewise":
+            return float(param_float_as_int32(param_value))
+        return float(param_value)
 
     def _check_thrust(self, thrust_norm: float) -> float:
         return _thrust_norm(thrust_norm)

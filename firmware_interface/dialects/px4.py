@@ -69,6 +69,7 @@ class Px4Dialect(Dialect):
     offboard_mode = "OFFBOARD"
     imu_message = "HIGHRES_IMU"
     motor_message = "ACTUATOR_OUTPUT_STATUS"
+    param_encoding = "bytewise"  # INT32 parameters as their bits (mavlink_parameters.cpp)
 
     @property
     def modes(self) -> dict[str, int]:

@@ -253,6 +253,12 @@ def test_node_flies_toy_mission_in_lockstep(tmp_path: Path, flavour: str) -> Non
     if flavour == "ardupilot":
         # GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET.thrust is thrust (PROTOCOLS.md sec. 4).
         assert ap.params.get("GUID_OPTIONS") == 8.0
+    else:
+        # PX4 stores an INT32 parameter from the float's bits (bytewise encoding,
+        # mavlink_parameters.cpp): COM_RC_IN_MODE 4 must arrive as the bits of int 4.
+        from firmware_interface.dialects import param_float_as_int32
+
+        assert param_float_as_int32(ap.params["COM_RC_IN_MODE"]) == 4
     # Case 3's f_E^d = 1.6895 N held; the node's Kalman estimate in HOLD within 10 % (the toy's
     # motor report ignores its own thrust lag and the estimate runs on the body-mass model).
     assert abs(summary["hold_force_est_kalman_n"] - 1.6895) < 0.17

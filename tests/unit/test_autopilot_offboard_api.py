@@ -18,6 +18,7 @@ from pymavlink.dialects.v20 import common as mav
 from firmware_interface.autopilot import commander as cmdr
 from firmware_interface.autopilot.app import Autopilot
 from firmware_interface.autopilot.synthetic import SyntheticPlant
+from firmware_interface.dialects import int32_as_param_float, param_float_as_int32
 from firmware_interface.link import Link
 from firmware_interface.px4_sim import FrameParser
 from firmware_interface.scenario import load_case
@@ -152,7 +153,25 @@ def test_ping_timesync_and_params(bench: Bench) -> None:
             break
     names = {v.param_id for v in vals}
     assert {"MC_ROLL_KR", "COM_OF_LOSS_T", "COM_OBL_RC_ACT"} <= names
-    assert all(v.param_type == mav.MAV_PARAM_TYPE_REAL32 for v in vals)
+    # PX4's own types: COM_OBL_RC_ACT is INT32 and rides as its bits (bytewise), the rest FLOAT
+    types = {v.param_id: v.param_type for v in vals}
+    assert types.pop("COM_OBL_RC_ACT") == mav.MAV_PARAM_TYPE_INT32
+    assert set(types.values()) == {mav.MAV_PARAM_TYPE_REAL32}
+    obl = next(v for v in vals if v.param_id == "COM_OBL_RC_ACT")
+    assert param_float_as_int32(obl.param_value) == round(bench.ap.params.offboard_loss_action)
+    bench.send(
+        mav.MAVLink_param_set_message(
+            1, 1, b"COM_OBL_RC_ACT", int32_as_param_float(1), mav.MAV_PARAM_TYPE_INT32
+        )
+    )
+    v = bench.wait_for(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "COM_OBL_RC_ACT")
+    assert param_float_as_int32(v.param_value) == 1 and bench.ap.params.offboard_loss_action == 1
+    # a REAL32 write to the INT32 parameter (a C-cast sender's 4.0): refused, as PX4 does
+    bench.send(
+        mav.MAVLink_param_set_message(1, 1, b"COM_OBL_RC_ACT", 4.0, mav.MAV_PARAM_TYPE_REAL32)
+    )
+    st = bench.wait_for(lambda m: m.get_type() == "STATUSTEXT" and "mismatch" in m.text)
+    assert "COM_OBL_RC_ACT" in st.text and bench.ap.params.offboard_loss_action == 1
     bench.send(mav.MAVLink_param_set_message(1, 1, b"MC_ROLL_KR", 120.0, mav.MAV_PARAM_TYPE_REAL32))
     v = bench.wait_for(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "MC_ROLL_KR")
     assert v.param_value == 120.0 and bench.ap.params.k_r[0] == 120.0

@@ -6,6 +6,7 @@ they are on the wire (float32 params, uint32 custom_mode)."""
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -306,14 +307,43 @@ def test_offboard_setup_parameters() -> None:
 
     arm = load_case(3).arm
     mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
-    px4 = {m.param_id: m.param_value for m in Px4Dialect(mav).offboard_setup(arm_cfg=arm)}
+    px4_msgs = Px4Dialect(mav).offboard_setup(arm_cfg=arm)
+    assert all(m.param_type == 6 for m in px4_msgs)  # MAV_PARAM_TYPE_INT32: PX4's own types
+    # PX4 copies PARAM_SET.param_value's four bytes into an INT32 parameter
+    # (mavlink_parameters.cpp): on the wire the float's bits are the integer's (bytewise).
+    px4 = {
+        m.param_id: struct.unpack("<i", bytes(m.pack(mav))[10:14])[0] for m in px4_msgs
+    }  # MAVLink 2 header 10 bytes, then param_value (float, offset 0 of PARAM_SET)
     assert px4 == {
-        "COM_RC_IN_MODE": 4.0,
-        "COM_RCL_EXCEPT": 4.0,
-        f"PWM_MAIN_FUNC{arm.channel + 1}": 300.0 + arm.offboard_actuator_index,
+        "COM_RC_IN_MODE": 4,
+        "COM_RCL_EXCEPT": 4,
+        f"PWM_MAIN_FUNC{arm.channel + 1}": 300 + arm.offboard_actuator_index,
     }
+    # ArduPilot takes the number itself (C-cast encoding): 8.0 is GUID_OPTIONS 8.
     ap = {m.param_id: m.param_value for m in ArduPilotDialect(mav).offboard_setup(arm_cfg=arm)}
     assert ap == {"GUID_OPTIONS": 8.0, f"SERVO{arm.ardupilot_servo}_FUNCTION": 0.0}
+
+
+def test_int32_parameter_encodings() -> None:
+    from firmware_interface.dialects import int32_as_param_float, param_float_as_int32
+
+    for v in (0, 1, 4, 301, -1, -2, 2**31 - 1, -(2**31), 12345678):
+        f = int32_as_param_float(v)
+        assert struct.pack("<f", f) == struct.pack("<i", v)
+        assert param_float_as_int32(f) == v
+    px4, ap = Px4Dialect(), ArduPilotDialect()
+    assert px4.param_value(int32_as_param_float(301), 6) == 301.0
+    assert px4.param_value(2.5, 9) == 2.5  # REAL32 is the number in both encodings
+    assert ap.param_value(301.0, 6) == 301.0
+    m = px4.param_set("COM_OBL_RC_ACT", -1)
+    assert m.param_type == 6 and param_float_as_int32(m.param_value) == -1
+    assert px4.param_set("MPC_THR_HOVER", 0.5, integer=False).param_value == 0.5
+    with pytest.raises(DialectError, match="must be an integer"):
+        px4.param_set("COM_RC_IN_MODE", 4.5)
+    with pytest.raises(DialectError, match="32-bit integer"):
+        int32_as_param_float(2**31)
+    with pytest.raises(DialectError, match="finite"):
+        ap.param_set("MOT_THST_EXPO", math.nan, integer=False)
 
 
 @pytest.mark.parametrize("dialect", [Px4Dialect(), ArduPilotDialect()])
