@@ -382,6 +382,8 @@ class Stack:
             "PX4_SIM_MODEL": "none_iris",
             "PX4_SIM_HOSTNAME": "127.0.0.1",
         }
+        # PX4's SITL rcS applies PX4_PARAM_<NAME> before the airframe's modules start
+        env.update({f"PX4_PARAM_{k}": v for k, v in PX4_SITL_PARAMS.items()})
         self.env.update(env)
         argv = [str(binary), "-d", "-i", "0", "-w", self._tmp.name, str(etc)]
         self._spawn("autopilot", argv, cwd=self._tmp.name)
@@ -392,11 +394,7 @@ class Stack:
         self._tmp = tempfile.TemporaryDirectory(prefix="udt-ardupilot-")
         s = self.scenario
         params = Path(self._tmp.name) / "udt.parm"
-        params.write_text(
-            "FRAME_CLASS 1\nFRAME_TYPE 1\nGUID_OPTIONS 8\n"
-            f"SERVO{s.arm.ardupilot_servo}_FUNCTION 0\nSERVO{s.arm.ardupilot_servo}_MIN 1000\n"
-            f"SERVO{s.arm.ardupilot_servo}_MAX 2000\nSERVO{s.arm.ardupilot_servo}_TRIM 1500\n"
-        )
+        params.write_text(ardupilot_sitl_defaults(s))
         home = f"{s.world.home_lat_deg},{s.world.home_lon_deg},{s.world.home_alt_m},0"
         argv = [str(binary), "--model", "JSON:127.0.0.1", "--speedup", "1", "-I0", "--home", home]
         argv += ["--defaults", str(params)]
@@ -462,6 +460,31 @@ class Stack:
         return {
             n: (p.proc.poll() if p.proc is not None else None) for n, p in self.programs.items()
         }
+
+
+#: PX4 parameters of a SITL run against this plant (as PX4_PARAM_<NAME> environment
+#: variables). THR_MDL_FAC 1: the plant's rotors give thrust k_f (c omega_max)^2 for a motor
+#: command c, and PX4's default 0 passes the normalized thrust u through as c (T = u^2 T_max);
+#: at 1 PX4 outputs c = sqrt(u), so T = u T_max, the companion's mapping (docs/INTERFACES.md).
+#: On a real vehicle THR_MDL_FAC belongs to its motors: the companion does not set it.
+PX4_SITL_PARAMS: dict[str, str] = {"THR_MDL_FAC": "1"}
+
+
+def ardupilot_sitl_defaults(s: Scenario) -> str:
+    """The defaults file of an ArduCopter SITL run against this plant: quad-X, thrust
+    setpoints (GUID_OPTIONS 8), the arm's servo free for DO_SET_SERVO over 1000..2000 us, and
+    the motor thrust curve of the plant's rotors. ArduPilot sends PWM = MOT_PWM_MIN +
+    (MAX - MIN) (SPIN_MIN + (SPIN_MAX - SPIN_MIN) sqrt-curve(thrust)); with MOT_THST_EXPO 1,
+    SPIN_MIN 0, SPIN_MAX 1 and 1000..2000 us the plant's command c = (PWM - 1000) / 1000 is
+    sqrt(thrust), so T = u T_max as for PX4 (the plant's thrust is k_f (c omega_max)^2).
+    MOT_BAT_VOLT_MAX 0: no voltage scaling. On a real vehicle these belong to its motors."""
+    n = s.arm.ardupilot_servo
+    return (
+        "FRAME_CLASS 1\nFRAME_TYPE 1\nGUID_OPTIONS 8\n"
+        f"SERVO{n}_FUNCTION 0\nSERVO{n}_MIN 1000\nSERVO{n}_MAX 2000\nSERVO{n}_TRIM 1500\n"
+        "MOT_THST_EXPO 1\nMOT_SPIN_ARM 0\nMOT_SPIN_MIN 0\nMOT_SPIN_MAX 1\n"
+        "MOT_PWM_MIN 1000\nMOT_PWM_MAX 2000\nMOT_BAT_VOLT_MAX 0\n"
+    )
 
 
 def _sitl_binary(var: str) -> Path:

@@ -35,6 +35,8 @@ from mavsdk.plugins.offboard import Attitude, Offboard  # noqa: E402
 from mavsdk.plugins.offboard.offboard import OffboardError  # noqa: E402
 from mavsdk.plugins.telemetry import FlightMode, Telemetry  # noqa: E402
 
+from udt_sitl.launcher import PX4_SITL_PARAMS  # noqa: E402
+
 # Real PX4 boots and gets its EKF ready in seconds to tens of seconds.
 BOOT_S = 120.0
 LISTEN = re.compile(r"udt-sim: listening on tcp:([\d.]+):(\d+) \(px4\)")
@@ -68,6 +70,8 @@ def px4_stack() -> Iterator[None]:
             "PX4_SYS_AUTOSTART": "10016",
             "PX4_SIM_MODEL": "none_iris",
             "PX4_SIM_HOSTNAME": "127.0.0.1",
+            # the plant's rotor law, as the launcher sets it (udt_sitl.launcher.PX4_SITL_PARAMS)
+            **{f"PX4_PARAM_{k}": v for k, v in PX4_SITL_PARAMS.items()},
         }
     )
     px4 = subprocess.Popen(
