@@ -472,7 +472,8 @@ PX4_SITL_PARAMS: dict[str, str] = {"THR_MDL_FAC": "1"}
 
 def ardupilot_sitl_defaults(s: Scenario) -> str:
     """The defaults file of an ArduCopter SITL run against this plant: quad-X, thrust
-    setpoints (GUID_OPTIONS 8), the arm's servo free for DO_SET_SERVO over 1000..2000 us, and
+    setpoints (GUID_OPTIONS 8) without angle boost (ATC_ANGLE_BOOST 0, as the companion's
+    offboard_setup also sets it: the thrust sent is the collective thrust), the arm's servo free for DO_SET_SERVO over 1000..2000 us, and
     the motor thrust curve of the plant's rotors. ArduPilot sends PWM = MOT_PWM_MIN +
     (MAX - MIN) (SPIN_MIN + (SPIN_MAX - SPIN_MIN) sqrt-curve(thrust)); with MOT_THST_EXPO 1,
     SPIN_MIN 0, SPIN_MAX 1 and 1000..2000 us the plant's command c = (PWM - 1000) / 1000 is
@@ -480,7 +481,7 @@ def ardupilot_sitl_defaults(s: Scenario) -> str:
     MOT_BAT_VOLT_MAX 0: no voltage scaling. On a real vehicle these belong to its motors."""
     n = s.arm.ardupilot_servo
     return (
-        "FRAME_CLASS 1\nFRAME_TYPE 1\nGUID_OPTIONS 8\n"
+        "FRAME_CLASS 1\nFRAME_TYPE 1\nGUID_OPTIONS 8\nATC_ANGLE_BOOST 0\n"
         f"SERVO{n}_FUNCTION 0\nSERVO{n}_MIN 1000\nSERVO{n}_MAX 2000\nSERVO{n}_TRIM 1500\n"
         "MOT_THST_EXPO 1\nMOT_SPIN_ARM 0\nMOT_SPIN_MIN 0\nMOT_SPIN_MAX 1\n"
         "MOT_PWM_MIN 1000\nMOT_PWM_MAX 2000\nMOT_BAT_VOLT_MAX 0\n"

@@ -245,6 +245,9 @@ class Telemetry:
     mode_ok: bool = False  # the autopilot reports the offboard / guided mode
     link_ok: bool = True  # heartbeat alive on sim time
     heartbeat_seen: bool = True
+    # LOCAL_POSITION_NED received: ArduPilot sends it only once its EKF has an origin, PX4 once
+    # its local position is valid; arming before that would fly on a frozen position
+    position_seen: bool = True
     joint_rad: float | None = None
     force_n: float = 0.0  # the loop's estimate f_E along Z_E (N)
     estimate_ok: bool = True
@@ -524,7 +527,7 @@ class Mission:
                 self._start_segment(tel, self._home + self.m.takeoff_alt_m * E3, CLIMB_SPEED_M_S)
             elif not tel.mode_ok:
                 self._go(t, Phase.OFFBOARD, "offboard mode lost before arming")
-            elif self._retry(t):
+            elif tel.position_seen and self._retry(t):
                 req.append((Request.ARM, 0.0))
 
         ph = self.phase

@@ -127,6 +127,7 @@ class OffboardNode:
         # Latest telemetry (wire frames as received), as floats.
         self.q_ned_frd: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
         self.pos_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.position_seen = False  # a LOCAL_POSITION_NED arrived (the mission arms after it)
         self.vel_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.m_b = scenario.vehicle.mass_body_kg
         self.motors: list[float] | None = None
@@ -199,6 +200,7 @@ class OffboardNode:
 
     def _on_local_position(self, msg: Any) -> None:
         self.pos_ned = (msg.x, msg.y, msg.z)
+        self.position_seen = True
         self.vel_ned = (msg.vx, msg.vy, msg.vz)
 
     def _on_motors(self, msg: Any) -> None:
@@ -274,6 +276,7 @@ class OffboardNode:
             mode_ok=self.mode == self.d.offboard_mode,
             link_ok=not self.hb.lost(t_us),
             heartbeat_seen=self.hb.seen,
+            position_seen=self.position_seen,
             joint_rad=self.joint_rad,
             force_n=f_loop,
             estimate_ok=self.estimate_ok,

@@ -72,7 +72,10 @@ class ArduPilotDialect(Dialect):
     name = "ardupilot"
     autopilot_id = 3
     offboard_mode = "GUIDED_NOGPS"
-    imu_message = "HIGHRES_IMU"  # SCALED_IMU is decoded too (Dialect.imu)
+    # HIGHRES_IMU: ArduPilot builds it where HAL_PROGRAM_SIZE_LIMIT_KB > 1024 (SITL, H7-class
+    # boards); the node steps on it. (Dialect.imu also decodes SCALED_IMU, the node does not
+    # subscribe to it: a board without HIGHRES_IMU is not supported.)
+    imu_message = "HIGHRES_IMU"
     motor_message = "SERVO_OUTPUT_RAW"
 
     @property
@@ -103,8 +106,16 @@ class ArduPilotDialect(Dialect):
     def offboard_setup(
         self, target: TargetLike = None, arm_cfg: ArmServoConfig | None = None
     ) -> list[Msg]:
-        """GUID_OPTIONS thrust; the arm's SERVOn_FUNCTION 0 so MAV_CMD_DO_SET_SERVO may drive it."""
-        msgs = [self.ardupilot_thrust_params(target)]
+        """GUID_OPTIONS thrust; ATC_ANGLE_BOOST 0; the arm's SERVOn_FUNCTION 0 so
+        MAV_CMD_DO_SET_SERVO may drive it.
+
+        ATC_ANGLE_BOOST: GUIDED's thrust path calls ``set_throttle_out(thrust, true, ...)``
+        (mode_guided.cpp ``angle_control_run``), whose angle boost divides the thrust by the
+        cosine of the target tilt (AC_AttitudeControl ``get_throttle_boosted``, on by default).
+        The companion's thrust is already the collective thrust the pose needs (the paper's
+        T_sum, tilt included): boosted, the push would come out 1 / cos(phi) too strong
+        (+1.5 % at 10 deg, +6.4 % at 20 deg)."""
+        msgs = [self.ardupilot_thrust_params(target), self.param_set("ATC_ANGLE_BOOST", 0, target)]
         if arm_cfg is not None:
             msgs.append(self.param_set(f"SERVO{int(arm_cfg.ardupilot_servo)}_FUNCTION", 0, target))
         return msgs

@@ -203,8 +203,8 @@ def test_ardupilot_thrust_param(wire: Link) -> None:
     assert p.get_type() == "PARAM_SET"
     assert p.param_id == "GUID_OPTIONS"
     assert p.param_value == 8.0  # bit 3: thrust is thrust (PROTOCOLS.md section 4)
-    (setup,) = APM.offboard_setup()
-    assert roundtrip(wire, setup).param_id == "GUID_OPTIONS"
+    setup = APM.offboard_setup()
+    assert [roundtrip(wire, m).param_id for m in setup] == ["GUID_OPTIONS", "ATC_ANGLE_BOOST"]
     # PX4 without an arm config: only the no-RC parameters (see test_offboard_setup_parameters).
     assert [m.param_id for m in PX4.offboard_setup()] == ["COM_RC_IN_MODE", "COM_RCL_EXCEPT"]
 
@@ -321,7 +321,11 @@ def test_offboard_setup_parameters() -> None:
     }
     # ArduPilot takes the number itself (C-cast encoding): 8.0 is GUID_OPTIONS 8.
     ap = {m.param_id: m.param_value for m in ArduPilotDialect(mav).offboard_setup(arm_cfg=arm)}
-    assert ap == {"GUID_OPTIONS": 8.0, f"SERVO{arm.ardupilot_servo}_FUNCTION": 0.0}
+    assert ap == {
+        "GUID_OPTIONS": 8.0,
+        "ATC_ANGLE_BOOST": 0.0,  # GUIDED thrust is boosted by 1 / cos(tilt) unless it is off
+        f"SERVO{arm.ardupilot_servo}_FUNCTION": 0.0,
+    }
 
 
 def test_int32_parameter_encodings() -> None:

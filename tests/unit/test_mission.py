@@ -222,6 +222,25 @@ def test_link_lost_aborts() -> None:
     assert mission.phase is Phase.ABORTED and "link lost" in mission.abort_reason
 
 
+def test_arming_waits_for_a_local_position() -> None:
+    # ArduPilot streams LOCAL_POSITION_NED only once its EKF has an origin (PX4 once the local
+    # position is valid): until the first one the mission asks for no ARM, then flies as usual.
+    s = load_case(3).override({**FRICTIONLESS})
+    first_pos_us = 12_000_000
+    armed_at: list[int] = []
+
+    def late_position(world: ToyWorld, tel: Telemetry, mission: Mission) -> None:
+        tel.position_seen = world.t_us >= first_pos_us
+        if world.armed and not armed_at:
+            armed_at.append(world.t_us)
+
+    mission, _, log, _ = fly(s, hook=late_position)
+    arm_phase_at = next(t for t, p, _ in log if p is Phase.ARM)
+    assert arm_phase_at < first_pos_us  # the mission was ready to arm before the position came
+    assert armed_at and armed_at[0] >= first_pos_us
+    assert mission.phase is Phase.DONE
+
+
 def test_diverged_estimate_aborts() -> None:
     s = load_case(3).override({**FRICTIONLESS})
 

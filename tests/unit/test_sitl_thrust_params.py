@@ -66,6 +66,7 @@ def test_ardupilot_sitl_thrust_curve_gives_the_companions_thrust() -> None:
         name, value = line.split()
         p[name] = float(value)
     assert p["GUID_OPTIONS"] == 8 and p["FRAME_CLASS"] == 1 and p["FRAME_TYPE"] == 1
+    assert p["ATC_ANGLE_BOOST"] == 0  # GUIDED's set_throttle_out(thrust, true): no 1/cos boost
     assert p["MOT_SPIN_ARM"] <= p["MOT_SPIN_MIN"]  # ArduPilot's arming check
     got = [_plant_thrust_fraction(pwm_to_motor(_ardupilot_pwm(u, p))) for u in U]
     # ArduPilot outputs whole microseconds: c within 0.5e-3 of sqrt(u), so T / T_max within
