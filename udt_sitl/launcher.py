@@ -473,8 +473,8 @@ PX4_SITL_PARAMS: dict[str, str] = {"THR_MDL_FAC": "1"}
 def ardupilot_sitl_defaults(s: Scenario) -> str:
     """The defaults file of an ArduCopter SITL run against this plant: quad-X, thrust
     setpoints (GUID_OPTIONS 8) without angle boost (ATC_ANGLE_BOOST 0, as the companion's
-    offboard_setup also sets it: the thrust sent is the collective thrust), the arm's servo free for DO_SET_SERVO over 1000..2000 us, and
-    the motor thrust curve of the plant's rotors. ArduPilot sends PWM = MOT_PWM_MIN +
+    offboard_setup also sets it: the thrust sent is the collective thrust), the arm's servo
+    free for DO_SET_SERVO over 1000..2000 us, and the motor thrust curve of the plant's rotors. ArduPilot sends PWM = MOT_PWM_MIN +
     (MAX - MIN) (SPIN_MIN + (SPIN_MAX - SPIN_MIN) sqrt-curve(thrust)); with MOT_THST_EXPO 1,
     SPIN_MIN 0, SPIN_MAX 1 and 1000..2000 us the plant's command c = (PWM - 1000) / 1000 is
     sqrt(thrust), so T = u T_max as for PX4 (the plant's thrust is k_f (c omega_max)^2).

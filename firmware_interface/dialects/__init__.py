@@ -61,6 +61,8 @@ MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_TYPE_QUADROTOR = 2
 MAV_STATE_STANDBY = 3
 MAV_STATE_ACTIVE = 4
+MAV_PARAM_TYPE_INT32 = 6
+MAV_PARAM_TYPE_REAL32 = 9
 FORCE_ARM_MAGIC = 21196.0  # param2 of ARM_DISARM that skips the pre-arm checks (PX4, ArduPilot)
 
 # SET_ATTITUDE_TARGET type_mask bits (PROTOCOLS.md section 2).
@@ -227,10 +229,6 @@ def attitude_quaternion(msg: Msg) -> tuple[float, float, float, float]:
 def local_position_ned(msg: Msg) -> tuple[Vec3, Vec3]:
     """LOCAL_POSITION_NED -> (pos_ned m, vel_ned m/s)."""
     return (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)
-
-
-MAV_PARAM_TYPE_INT32 = 6
-MAV_PARAM_TYPE_REAL32 = 9
 
 
 def int32_as_param_float(value: int) -> float:

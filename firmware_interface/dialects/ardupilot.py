@@ -63,8 +63,6 @@ COPTER_MODES: dict[str, int] = {
 GUID_OPTIONS_THRUST_AS_THRUST = 8
 """GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET.thrust is thrust, not a climb rate."""
 
-MAV_PARAM_TYPE_INT32 = 6
-
 
 class ArduPilotDialect(Dialect):
     """ArduCopter (HEARTBEAT.autopilot 3)."""
@@ -97,11 +95,7 @@ class ArduPilotDialect(Dialect):
         """PARAM_SET GUID_OPTIONS = 8 so that SET_ATTITUDE_TARGET.thrust means thrust (see the
         module docstring: without it thrust 0.5 means "hold altitude"). Note it replaces any
         other GUID_OPTIONS bits the vehicle had."""
-        t = self._t(target)
-        return self.mav.param_set_encode(
-            t.system, t.component, b"GUID_OPTIONS", float(GUID_OPTIONS_THRUST_AS_THRUST),
-            MAV_PARAM_TYPE_INT32,
-        )  # fmt: skip
+        return self.param_set("GUID_OPTIONS", GUID_OPTIONS_THRUST_AS_THRUST, target)
 
     def offboard_setup(
         self, target: TargetLike = None, arm_cfg: ArmServoConfig | None = None
