@@ -10,8 +10,9 @@ programs allow and one seed gives one run. ``--realtime [--speed X]`` paces the 
 wall clock with the companion free-running, as on a bench.
 
 With ``--autopilot px4`` / ``ardupilot`` the simulated autopilot is replaced by a real SITL
-binary named by ``PX4_SITL_BIN`` / ``ARDUPILOT_SITL_BIN`` (PROTOCOLS.md §1-4); those use their
-fixed ports (4560 and 14540 for PX4, 9002 and tcp:5760 for ArduPilot).
+binary named by ``PX4_SITL_BIN`` / ``ARDUPILOT_SITL_BIN`` (PROTOCOLS.md §1-4, ``udt_sitl.sitl``):
+the lowest free instance (PX4 ``-i N``: 4560 + N, 14540 + N; ArduPilot ``-I N``: 9002 + 10 N,
+tcp:5760 + 10 N), so runs side by side do not collide.
 """
 
 from __future__ import annotations
@@ -23,12 +24,10 @@ import math
 import os
 import queue
 import re
-import shutil
 import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -39,6 +38,15 @@ from typing import IO, Any
 from firmware_interface import tap
 from firmware_interface.scenario import Scenario, ScenarioError, resolve, to_dict
 from udt_sitl import model
+from udt_sitl.sitl import (
+    ArduPilotSitl,
+    Claim,
+    Px4Sitl,
+    SitlError,
+    ardupilot_sitl_params,
+    claim_instance,
+    sitl_binary,
+)
 from udt_sitl.summary import desired_pose, json_safe, summarize
 
 LISTEN_RE = re.compile(r"udt-sim: listening on (tcp|udp):([\d.]+):(\d+)")
@@ -225,7 +233,33 @@ class Stack:
         self.sim_port = 0
         self.offboard_port = 0
         self.phase = "START"  # the companion's mission phase, from its records
-        self._tmp: tempfile.TemporaryDirectory[str] | None = None
+        self.sitl: Px4Sitl | ArduPilotSitl | None = None
+        self._claim: Claim | None = None
+        if autopilot != "sim":
+            try:
+                self._claim = claim_instance(autopilot)
+                self.sitl = self._make_sitl(self._claim.instance)
+            except SitlError as exc:
+                if self._claim is not None:
+                    self._claim.release()
+                raise LaunchError(str(exc)) from None
+
+    def _make_sitl(self, instance: int) -> Px4Sitl | ArduPilotSitl:
+        s = self.scenario
+        speed = self.speed if self.realtime else None
+        if self.autopilot == "px4":
+            return Px4Sitl(
+                sitl_binary("PX4_SITL_BIN", self.env), self.out / "px4", instance, speed=speed
+            )
+        w = s.world
+        return ArduPilotSitl(
+            sitl_binary("ARDUPILOT_SITL_BIN", self.env),
+            self.out / "ardupilot",
+            (w.home_lat_deg, w.home_lon_deg, w.home_alt_m, 0.0),
+            instance,
+            ardupilot_sitl_params(s.arm.ardupilot_servo),
+            speed=speed if speed is not None else 1.0,
+        )
 
     # -- start ----------------------------------------------------------------------------
     def start(self) -> None:
@@ -310,7 +344,12 @@ class Stack:
     def _start_plant(self) -> None:
         s = self.scenario
         ap = "ardupilot" if self.autopilot == "ardupilot" else "px4"
-        port = {"sim": 0, "px4": 4560, "ardupilot": 9002}[self.autopilot]
+        if isinstance(self.sitl, Px4Sitl):
+            port = self.sitl.sim_port
+        elif isinstance(self.sitl, ArduPilotSitl):
+            port = self.sitl.json_port
+        else:
+            port = 0
         argv = [
             *_entry("sim.cli"),
             "--autopilot",
@@ -330,10 +369,14 @@ class Stack:
         self.sim_port = int(m.group(3))
 
     def _start_companion(self) -> None:
-        if self.autopilot == "ardupilot":
-            conn = "tcp:127.0.0.1:5760"
+        if isinstance(self.sitl, ArduPilotSitl):
+            conn = f"tcp:127.0.0.1:{self.sitl.mavlink_port}"
         else:
-            self.offboard_port = 14540 if self.autopilot == "px4" else free_port(socket.SOCK_DGRAM)
+            self.offboard_port = (
+                self.sitl.offboard_port
+                if isinstance(self.sitl, Px4Sitl)
+                else free_port(socket.SOCK_DGRAM)
+            )
             conn = f"udpin:127.0.0.1:{self.offboard_port}"
         dialect = "ardupilot" if self.autopilot == "ardupilot" else "px4"
         argv = [*_entry("udt_sitl.offboard"), "--connect", conn, "--autopilot", dialect]
@@ -373,32 +416,19 @@ class Stack:
             self._start_ardupilot()
 
     def _start_px4(self) -> None:
-        """PX4 SITL (none_iris, airframe 10016) connecting to the plant on 4560 (PROTOCOLS.md §1)."""
-        binary = _sitl_binary("PX4_SITL_BIN")
-        self._tmp = tempfile.TemporaryDirectory(prefix="udt-px4-")
-        etc = binary.parent.parent / "etc"
-        env = {
-            "PX4_SYS_AUTOSTART": "10016",
-            "PX4_SIM_MODEL": "none_iris",
-            "PX4_SIM_HOSTNAME": "127.0.0.1",
-        }
-        # PX4's SITL rcS applies PX4_PARAM_<NAME> before the airframe's modules start
-        env.update({f"PX4_PARAM_{k}": v for k, v in PX4_SITL_PARAMS.items()})
-        self.env.update(env)
-        argv = [str(binary), "-d", "-i", "0", "-w", self._tmp.name, str(etc)]
-        self._spawn("autopilot", argv, cwd=self._tmp.name)
+        """PX4 SITL connecting to the plant (udt_sitl.sitl.Px4Sitl: instance, bin links,
+        px4-rc.params, working folder ``<out>/px4`` with its ULog)."""
+        assert isinstance(self.sitl, Px4Sitl)
+        self.sitl.prepare()
+        self.env = self.sitl.env(self.env)
+        self._spawn("autopilot", self.sitl.argv(), cwd=str(self.sitl.work))
 
     def _start_ardupilot(self) -> None:
-        """ArduCopter SITL with the JSON backend (PROTOCOLS.md §3, §4): quad-X, thrust setpoints."""
-        binary = _sitl_binary("ARDUPILOT_SITL_BIN")
-        self._tmp = tempfile.TemporaryDirectory(prefix="udt-ardupilot-")
-        s = self.scenario
-        params = Path(self._tmp.name) / "udt.parm"
-        params.write_text(ardupilot_sitl_defaults(s))
-        home = f"{s.world.home_lat_deg},{s.world.home_lon_deg},{s.world.home_alt_m},0"
-        argv = [str(binary), "--model", "JSON:127.0.0.1", "--speedup", "1", "-I0", "--home", home]
-        argv += ["--defaults", str(params)]
-        self._spawn("autopilot", argv, cwd=self._tmp.name)
+        """ArduCopter SITL with the JSON backend (udt_sitl.sitl.ArduPilotSitl: instance,
+        defaults file, working folder ``<out>/ardupilot`` with its dataflash log)."""
+        assert isinstance(self.sitl, ArduPilotSitl)
+        self.sitl.prepare()
+        self._spawn("autopilot", self.sitl.argv(), cwd=str(self.sitl.work))
 
     # -- run ------------------------------------------------------------------------------
     def _show(self, src: str, line: str) -> None:
@@ -452,53 +482,14 @@ class Stack:
                 with contextlib.suppress(ProcessLookupError):
                     os.killpg(p.proc.pid, signal.SIGKILL)
                 p.returncode = p.proc.wait()
-        if self._tmp is not None:
-            self._tmp.cleanup()
-            self._tmp = None
+        if self._claim is not None:
+            self._claim.release()
+            self._claim = None
 
     def returncodes(self) -> dict[str, int | None]:
         return {
             n: (p.proc.poll() if p.proc is not None else None) for n, p in self.programs.items()
         }
-
-
-#: PX4 parameters of a SITL run against this plant (as PX4_PARAM_<NAME> environment
-#: variables). THR_MDL_FAC 1: the plant's rotors give thrust k_f (c omega_max)^2 for a motor
-#: command c, and PX4's default 0 passes the normalized thrust u through as c (T = u^2 T_max);
-#: at 1 PX4 outputs c = sqrt(u), so T = u T_max, the companion's mapping (docs/INTERFACES.md).
-#: On a real vehicle THR_MDL_FAC belongs to its motors: the companion does not set it.
-PX4_SITL_PARAMS: dict[str, str] = {"THR_MDL_FAC": "1"}
-
-
-def ardupilot_sitl_defaults(s: Scenario) -> str:
-    """The defaults file of an ArduCopter SITL run against this plant: quad-X, thrust
-    setpoints (GUID_OPTIONS 8) without angle boost (ATC_ANGLE_BOOST 0, as the companion's
-    offboard_setup also sets it: the thrust sent is the collective thrust), the arm's servo
-    free for DO_SET_SERVO over 1000..2000 us, and the motor thrust curve of the plant's rotors. ArduPilot sends PWM = MOT_PWM_MIN +
-    (MAX - MIN) (SPIN_MIN + (SPIN_MAX - SPIN_MIN) sqrt-curve(thrust)); with MOT_THST_EXPO 1,
-    SPIN_MIN 0, SPIN_MAX 1 and 1000..2000 us the plant's command c = (PWM - 1000) / 1000 is
-    sqrt(thrust), so T = u T_max as for PX4 (the plant's thrust is k_f (c omega_max)^2).
-    MOT_BAT_VOLT_MAX 0: no voltage scaling. On a real vehicle these belong to its motors."""
-    n = s.arm.ardupilot_servo
-    return (
-        "FRAME_CLASS 1\nFRAME_TYPE 1\nGUID_OPTIONS 8\nATC_ANGLE_BOOST 0\n"
-        f"SERVO{n}_FUNCTION 0\nSERVO{n}_MIN 1000\nSERVO{n}_MAX 2000\nSERVO{n}_TRIM 1500\n"
-        "MOT_THST_EXPO 1\nMOT_SPIN_ARM 0\nMOT_SPIN_MIN 0\nMOT_SPIN_MAX 1\n"
-        "MOT_PWM_MIN 1000\nMOT_PWM_MAX 2000\nMOT_BAT_VOLT_MAX 0\n"
-    )
-
-
-def _sitl_binary(var: str) -> Path:
-    value = os.environ.get(var)
-    if not value:
-        raise LaunchError(f"{var} is not set: point it at the SITL binary (see the README)")
-    p = Path(value)
-    if not p.is_file() or not os.access(p, os.X_OK):
-        found = shutil.which(value)
-        if found is None:
-            raise LaunchError(f"{var}={value} is not an executable file")
-        p = Path(found)
-    return p
 
 
 # ---- tailing record files into the recorder -------------------------------------------------

@@ -24,7 +24,7 @@ import pytest
 
 from firmware_interface.ardupilot_json import pwm_to_motor
 from firmware_interface.scenario import load_case
-from udt_sitl.launcher import PX4_SITL_PARAMS, ardupilot_sitl_defaults
+from udt_sitl.sitl import PX4_SITL_PARAMS, ardupilot_sitl_params
 
 SC = load_case(3)
 U = np.linspace(0.0, 1.0, 201)
@@ -61,10 +61,7 @@ def test_px4_sitl_thrust_model_gives_the_companions_thrust() -> None:
 
 
 def test_ardupilot_sitl_thrust_curve_gives_the_companions_thrust() -> None:
-    p: dict[str, float] = {}
-    for line in ardupilot_sitl_defaults(SC).splitlines():
-        name, value = line.split()
-        p[name] = float(value)
+    p = {k: float(v) for k, v in ardupilot_sitl_params(SC.arm.ardupilot_servo).items()}
     assert p["GUID_OPTIONS"] == 8 and p["FRAME_CLASS"] == 1 and p["FRAME_TYPE"] == 1
     assert p["ATC_ANGLE_BOOST"] == 0  # GUIDED's set_throttle_out(thrust, true): no 1/cos boost
     assert p["MOT_SPIN_ARM"] <= p["MOT_SPIN_MIN"]  # ArduPilot's arming check
