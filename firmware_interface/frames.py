@@ -207,3 +207,21 @@ def isa_altitude_m(pressure_pa: float) -> float:
 
 def isa_temperature_c(alt_amsl_m: float) -> float:
     return ISA_T0_K - ISA_LAPSE_K_M * alt_amsl_m - 273.15
+
+
+# ---- a firmware's own local frame: the same projection about its origin, its own radius ----
+
+#: PX4's ``CONSTANTS_RADIUS_OF_EARTH``: its map projection (local NED <-> lat/lon about the EKF
+#: origin) uses this radius, not WGS-84's equatorial one.
+PX4_EARTH_RADIUS_M = 6371000.0
+
+
+def local_ned_to_geodetic(
+    ned: ArrayLike, lat0_deg: float, lon0_deg: float, alt0_m: float, radius_m: float
+) -> tuple[float, float, float]:
+    """``ned_to_geodetic`` on a sphere of radius ``radius_m``: a firmware's local position about
+    its own origin (PX4 ``vehicle_local_position`` about ref_lat/ref_lon/ref_alt with
+    ``PX4_EARTH_RADIUS_M``; ArduPilot's ``Location`` offsets use ``EARTH_RADIUS_M``)."""
+    n, e, d = (float(c) for c in np.asarray(ned, dtype=float))
+    s = EARTH_RADIUS_M / radius_m  # the same angle n / radius_m as ned_to_geodetic's n / R
+    return ned_to_geodetic((n * s, e * s, d), lat0_deg, lon0_deg, alt0_m)
