@@ -519,6 +519,21 @@ class MissionConfig:
     contact_timeout_s: float = _p(
         12.0, "s", 1.0, 600.0, "abort when no contact within this approach time"
     )
+    approach_guard_m: float = _p(
+        0.5,
+        "m",
+        0.0,
+        5.0,
+        "the guarded approach goes at most this far past the planned contact along the normal",
+    )
+    free_air_force_max_n: float = _p(
+        1.5,
+        "N",
+        0.05,
+        50.0,
+        "abort before the approach when the hover calibration finds a larger force in free air "
+        "(a thrust map or mass that disagrees with the hover)",
+    )
     setpoint_lead_s: float = _p(
         1.0, "s", 0.5, 10.0, "setpoints stream this long before the mode switch"
     )

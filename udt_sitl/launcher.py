@@ -382,6 +382,10 @@ class Stack:
         argv = [*_entry("udt_sitl.offboard"), "--connect", conn, "--autopilot", dialect]
         argv += ["--scenario", str(self.scenario_file), "--record-to", str(self.files["companion"])]
         argv += ["--summary-out", str(self.out / "companion.json")]
+        if self.sitl is not None:
+            # what the SITL was set up with, read back before arming (udt-offboard --expect-param)
+            for k, v in self.sitl.params.items():
+                argv += ["--expect-param", f"{k}={v!r}"]
         if self.cpus and "companion" not in self.cpus:
             # no CPU of its own (2 CPUs): the companion yields between the stages of its step,
             # so the autopilot's (or the plant's) next tick does not wait for the whole ~0.3 ms
@@ -606,8 +610,13 @@ def run(
             if t_first_sim[0] is None and any(r.get("t", 0) > 0 for r in new):
                 t_first_sim[0] = time.monotonic()  # sim time runs: start-up is over
             for r in new:
-                if r.get("p") == "companion/phase":
+                p = r.get("p")
+                if p == "companion/phase":
                     phase[0] = str(r.get("s"))
+                    if progress is not None:
+                        progress(f"phase {phase[0]}: {r.get('why', '')}")
+                elif p == "companion/statustext" and progress is not None:
+                    progress(f"autopilot says: {r.get('s')}")
         now = time.monotonic()
         if progress is not None and now - last_progress[0] >= 1.0:
             last_progress[0] = now

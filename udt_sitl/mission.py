@@ -78,11 +78,11 @@ __all__ = [
 E3 = np.array([0.0, 0.0, 1.0])
 _ZERO3 = (0.0, 0.0, 0.0)
 
-#: The approach reference goes this far past the planned contact along n (m). Once the tool
-#: stops on the surface the reference keeps going and the position loop pushes with
-#: m_t xy_kp d: at d = 0.15 m only ~0.23 N, under the 0.3 N contact threshold (a contact on
-#: the vertical wall was never detected); 0.3 m gives ~0.46 N, 1.5x the threshold.
-APPROACH_OVERSHOOT_M = 0.3
+#: The approach is a guarded move: the reference goes along n from the approach point until
+#: the observer sees contact, at most mission.approach_guard_m past the planned contact (the
+#: surface may be nearer or farther than planned by the position estimate's error), and for at
+#: most mission.contact_timeout_s. Once the tool stops on the surface the reference keeps going
+#: and the position loop pushes with m_t xy_kp d (0.3 m past the tip: ~0.46 N, 3x the switch).
 CLIMB_SPEED_M_S = 0.5
 TRANSIT_SPEED_M_S = 0.4
 LAND_SPEED_M_S = 0.4
@@ -93,6 +93,12 @@ JOINT_NO_FEEDBACK_US = 4_000_000  # without ARM_JOINT telemetry, assume the join
 RETRY_US = 1_000_000  # re-send a mode / arm / disarm / joint request this often
 POS_TOL_M = 0.08
 VEL_TOL_M_S = 0.15
+#: A segment's end counts as reached within POS_TOL_M, or within POS_TOL_LOOSE_M once the
+#: vehicle has been there POS_LOOSE_AFTER_US: a GPS-aided estimate wanders by a few centimetres
+#: to a decimetre (EKF2 / EKF3 fusing 0.2-0.5 m GPS noise), and nothing downstream needs better:
+#: the approach is a guarded move that finds the surface.
+POS_TOL_LOOSE_M = 0.25
+POS_LOOSE_AFTER_US = 3_000_000
 CONTACT_SAMPLES = 3  # consecutive estimates over the threshold (rejects a single noisy sample)
 #: Consecutive estimates over force_limit_n before aborting: a rigid contact resolves the impact
 #: in one physics step (m v / dt ~ 100 N for 1 ms), which one IMU sample may catch; a force that
@@ -103,6 +109,14 @@ SLIDE_LIMIT_M = 0.25  # INTERACT / HOLD: the body this far from where contact be
 SETTLE_US = 1_000_000  # INTERACT -> HOLD once the force error stayed small this long
 SETTLE_TIMEOUT_US = 8_000_000
 GOTO_TIMEOUT_US = 30_000_000
+TAKEOFF_TIMEOUT_US = 30_000_000
+SET_JOINT_TIMEOUT_US = 20_000_000
+OFFBOARD_TIMEOUT_US = 30_000_000
+#: ARM waits for the parameters' read-back and the autopilot's first local position (ArduPilot
+#: sends LOCAL_POSITION_NED only once EKF3 has an origin from GPS, ~40 s after boot).
+ARM_TIMEOUT_US = 120_000_000
+DISARM_TIMEOUT_US = 15_000_000
+DISARM_FORCE_AFTER_US = 3_000_000
 RETREAT_TIMEOUT_US = 15_000_000
 LAND_TIMEOUT_US = 20_000_000
 LANDED_Z_M = 0.06  # above the take-off altitude
@@ -181,6 +195,10 @@ class MissionPlan:
     point_w: Vec
     body_contact_w: Vec
     approach_w: Vec
+    #: where the vehicle rests before take-off (W): the plant's world is anchored there, as a
+    #: lab surveys the surface from the take-off mark. The autopilot's local frame (its origin
+    #: from its first GPS fix, or wherever its EKF started) is mapped onto W at arming.
+    start_w: Vec = field(default_factory=lambda: np.zeros(3))
 
     def describe(self) -> str:
         return (
@@ -228,8 +246,18 @@ def plan_mission(s: Scenario) -> MissionPlan:
         raise MissionPlanError(
             f"the approach point {approach.round(3).tolist()} m is too low (z < half the take-off height)"
         )
+    start = np.array([0.0, 0.0, 0.5 * s.vehicle.body_size_m[2]])  # resting level on the ground
     return MissionPlan(
-        beta, roll, alpha, float(pose.force_n), float(pose.thrust_n), n, point, body, approach
+        beta,
+        roll,
+        alpha,
+        float(pose.force_n),
+        float(pose.thrust_n),
+        n,
+        point,
+        body,
+        approach,
+        start,
     )
 
 
@@ -252,6 +280,14 @@ class Telemetry:
     force_n: float = 0.0  # the loop's estimate f_E along Z_E (N)
     estimate_ok: bool = True
     calibrated: bool = False
+    #: the force the hover calibration removed (N): the free-air check before the approach
+    calibration_force_n: float = 0.0
+    #: the firmware parameters the run needs have been read back with their values (PARAM_VALUE)
+    params_ok: bool = True
+    #: why not, when a value read back differs or none came ("" while waiting)
+    params_error: str = ""
+    #: what ARM is waiting for (the abort line of its timeout says it)
+    waiting_for: str = ""
 
 
 @dataclass(slots=True)
@@ -343,6 +379,9 @@ class Mission:
         self._joint_cmd = 0.0
         self._landed_since: int | None = None
         self.contact_t_us: int | None = None
+        #: W - (the autopilot's local frame), fixed at arming (None before)
+        self.offset_w: Vec | None = None
+        self._t_arrived: int | None = None
 
     # -- bookkeeping ---------------------------------------------------------------------------
 
@@ -504,6 +543,8 @@ class Mission:
         dt = 0.0 if self._t_last is None else max(0.0, (t - self._t_last) * 1e-6)
         self._t_last = t
         req: list[tuple[Request, float]] = []
+        if self.offset_w is not None:
+            tel.pos_w = tel.pos_w + self.offset_w
         self._checks(tel)
         ph = self.phase
         force_des = 0.0
@@ -518,16 +559,31 @@ class Mission:
         elif ph is Phase.OFFBOARD:
             if tel.mode_ok:
                 self._go(t, Phase.ARM, "autopilot reports the offboard mode")
+            elif self._elapsed(t) > OFFBOARD_TIMEOUT_US:
+                self._abort(
+                    tel,
+                    f"the autopilot did not enter its offboard mode within {OFFBOARD_TIMEOUT_US // 10**6} s of asking",
+                )
             elif self._retry(t):
                 req.append((Request.SET_MODE, 0.0))
         elif ph is Phase.ARM:
             if tel.armed:
+                # the local frame onto W: the vehicle rests at start_w (see MissionPlan)
+                self.offset_w = self.plan.start_w - tel.pos_w
+                tel.pos_w = self.plan.start_w.copy()
                 self._home = tel.pos_w.copy()
                 self._go(t, Phase.TAKEOFF, "autopilot reports armed")
                 self._start_segment(tel, self._home + self.m.takeoff_alt_m * E3, CLIMB_SPEED_M_S)
             elif not tel.mode_ok:
                 self._go(t, Phase.OFFBOARD, "offboard mode lost before arming")
-            elif tel.position_seen and self._retry(t):
+            elif tel.params_error:
+                self._abort(tel, tel.params_error)
+            elif self._elapsed(t) > ARM_TIMEOUT_US:
+                self._abort(
+                    tel,
+                    f"not armed within {ARM_TIMEOUT_US // 10**6} s: {tel.waiting_for or 'the autopilot refused to arm'}",
+                )
+            elif tel.position_seen and tel.params_ok and self._retry(t):
                 req.append((Request.ARM, 0.0))
 
         ph = self.phase
@@ -550,8 +606,18 @@ class Mission:
                         Phase.ABORTED if self.aborted else Phase.DONE,
                         "autopilot reports disarmed",
                     )
+                elif self._elapsed(t) > DISARM_TIMEOUT_US and not self.aborted:
+                    self._abort(
+                        tel, f"the autopilot did not disarm within {DISARM_TIMEOUT_US // 10**6} s"
+                    )
                 elif self._retry(t):
-                    req.append((Request.DISARM, 0.0))
+                    # On the ground with zero thrust: after DISARM_FORCE_AFTER_US of refusals
+                    # the disarm is forced. ArduCopter refuses a plain one in GUIDED_NOGPS for
+                    # good: its land detector needs the throttle mix at minimum, which that
+                    # mode never sets while no descent is demanded (Attitude.cpp
+                    # update_throttle_mix), so it never reports land_complete.
+                    force = self._elapsed(t) >= DISARM_FORCE_AFTER_US
+                    req.append((Request.DISARM, 1.0 if force else 0.0))
 
         T = min(self.t_max, max(0.0, T))
         sp = Setpoint(
@@ -604,28 +670,54 @@ class Mission:
         v0, v1, v2 = vel
         # |e|, |v| as numpy's dot of 3 elements sums them (in order)
         err = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-        still = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2) < VEL_TOL_M_S
-        settled = arrived and err < POS_TOL_M and still
+        speed = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+        still = speed < VEL_TOL_M_S
+        if not arrived:
+            self._t_arrived = None
+        elif self._t_arrived is None:
+            self._t_arrived = t
+        loose = self._t_arrived is not None and t - self._t_arrived >= POS_LOOSE_AFTER_US
+        settled = arrived and err < (POS_TOL_LOOSE_M if loose else POS_TOL_M) and still
+        seen = f"{err:.2f} m from it at {speed:.2f} m/s (estimate)"
         if ph is Phase.TAKEOFF:
             if settled:
                 self._go(t, Phase.SET_JOINT, f"at take-off height {self.m.takeoff_alt_m:g} m")
                 self._joint_cmd = self.plan.alpha_rad
                 req.append((Request.JOINT, self._joint_cmd))
                 self._t_retry = t
+            elif self._elapsed(t) > TAKEOFF_TIMEOUT_US:
+                self._abort(
+                    tel,
+                    f"take-off height {self.m.takeoff_alt_m:g} m not held within {TAKEOFF_TIMEOUT_US // 10**6} s: {seen}",
+                )
         elif ph is Phase.SET_JOINT:
-            self._set_joint(tel, req)
+            if self._elapsed(t) > SET_JOINT_TIMEOUT_US:
+                j = (
+                    "no joint feedback"
+                    if tel.joint_rad is None
+                    else f"joint at {math.degrees(tel.joint_rad):.1f} deg"
+                )
+                c = "calibrated" if tel.calibrated else "observer not calibrated"
+                self._abort(
+                    tel,
+                    f"joint at {math.degrees(self.plan.alpha_rad):.1f} deg and calibration not done within {SET_JOINT_TIMEOUT_US // 10**6} s: {j}, {c}",
+                )
+            else:
+                self._set_joint(tel, req)
         elif ph is Phase.GOTO_APPROACH:
             if settled:
                 self._go(t, Phase.APPROACH, "at the approach point")
                 end = (
                     self.plan.approach_w
-                    + (self.m.approach_standoff_m + APPROACH_OVERSHOOT_M) * self.plan.normal_w
+                    + (self.m.approach_standoff_m + self.m.approach_guard_m) * self.plan.normal_w
                 )
                 self._start_segment(tel, end, self.m.approach_speed_m_s)
                 self._seg.p0 = self.plan.approach_w.copy()  # type: ignore[union-attr]
                 self._over = 0
             elif self._elapsed(t) > GOTO_TIMEOUT_US:
-                self._abort(tel, "approach point not reached within 30 s")
+                self._abort(
+                    tel, f"approach point not reached within {GOTO_TIMEOUT_US // 10**6} s: {seen}"
+                )
         elif ph is Phase.APPROACH:
             thr = self.c.contact_threshold_n
             # No contact is possible before the tip has covered half the standoff at the
@@ -648,7 +740,14 @@ class Mission:
                     t, Phase.CONTACT, f"estimated force {tel.force_n:.3f} N > threshold {thr:g} N"
                 )
             elif self._elapsed(t) > self.m.contact_timeout_s * 1e6:
-                self._abort(tel, f"no contact within {self.m.contact_timeout_s:g} s of approach")
+                moved = float((tel.pos_w - self.plan.approach_w) @ self.plan.normal_w)
+                self._abort(
+                    tel,
+                    f"no contact within {self.m.contact_timeout_s:g} s of approach: expected it "
+                    f"{self.m.approach_standoff_m:g} m along the normal (guard "
+                    f"{self.m.approach_standoff_m + self.m.approach_guard_m:g} m), moved {moved:.2f} m, "
+                    f"estimated force {tel.force_n:.3f} N under the {thr:g} N threshold",
+                )
         elif ph is Phase.RETREAT:
             if settled or self._elapsed(t) > RETREAT_TIMEOUT_US:
                 why = "retreated" if settled else "retreat timed out"
@@ -686,6 +785,16 @@ class Mission:
             self._calib_requested = True
             self._t_calib = t
         if self._calib_requested and tel.calibrated and t > self._t_calib:
+            bound = self.m.free_air_force_max_n
+            if tel.calibration_force_n > bound:
+                self._abort(
+                    tel,
+                    f"the hover calibration found {tel.calibration_force_n:.2f} N in free air, over "
+                    f"mission.free_air_force_max_n = {bound:g} N: the thrust map (newtons to the "
+                    "autopilot's normalized thrust, the firmware's thrust model) or the mass "
+                    "disagrees with the hover",
+                )
+                return
             self._go(
                 t,
                 Phase.GOTO_APPROACH,

@@ -828,6 +828,11 @@ class _Observer:
     def calibrated(self) -> bool:
         return self.io.calibrated
 
+    @property
+    def calibration_force_n(self) -> float:
+        """The size of the force the hover calibration found in free air (N, 0 before it)."""
+        return float(np.linalg.norm(self.io.bias_f_b))
+
     def update(
         self,
         t_us: int,

@@ -92,6 +92,57 @@ def _msg_id(name: str) -> int:
     return int(getattr(mavlink2, f"MAVLINK_MSG_ID_{name}"))
 
 
+#: How often an unanswered parameter is asked for again, and how long before it counts as
+#: missing (sim time: a firmware that lacks the name answers nothing, PX4 and ArduPilot alike).
+PARAM_RETRY_US = 1_000_000
+PARAM_TIMEOUT_US = 20_000_000
+
+
+class ParamCheck:
+    """Firmware parameters a run needs (``--expect-param NAME=VALUE``: the launcher's SITL
+    settings), read back with PARAM_REQUEST_READ -> PARAM_VALUE before the mission arms. A value
+    that differs, or none within PARAM_TIMEOUT_US of the first request, is the mission's abort
+    line before flight, naming the parameter."""
+
+    def __init__(self, expected: dict[str, float]) -> None:
+        self.expected = dict(expected)
+        self.got: dict[str, float] = {}
+        self.t_first_us: int | None = None
+        self._t_req_us = -(10**12)
+
+    def on_value(self, name: str, value: float) -> None:
+        if name in self.expected:
+            self.got[name] = value
+
+    @property
+    def pending(self) -> list[str]:
+        return [n for n in self.expected if n not in self.got]
+
+    def due(self, t_us: int) -> list[str]:
+        """The names to ask for now (every PARAM_RETRY_US while any is unanswered)."""
+        todo = self.pending
+        if not todo or t_us - self._t_req_us < PARAM_RETRY_US:
+            return []
+        self._t_req_us = t_us
+        if self.t_first_us is None:
+            self.t_first_us = t_us
+        return todo
+
+    def error(self, t_us: int) -> str:
+        for n, want in self.expected.items():
+            got = self.got.get(n)
+            # the value as the firmware stores it: a float32 (relative eps 6e-8), or an integer
+            if got is not None and abs(got - want) > 1e-6 * max(1.0, abs(want)):
+                return f"parameter {n} is {got:g} on the autopilot, the run needs {want:g}"
+        late = self.pending
+        if late and self.t_first_us is not None and t_us - self.t_first_us > PARAM_TIMEOUT_US:
+            return (
+                f"parameter {', '.join(late)} not read back within {PARAM_TIMEOUT_US // 10**6} s "
+                "(no PARAM_VALUE: the firmware may not have it)"
+            )
+        return ""
+
+
 class OffboardNode:
     """Telemetry handlers, the control step, and the messages it sends. No sockets of its own:
     it sends through the given ``Link`` and is fed by ``dispatch``."""
@@ -105,6 +156,7 @@ class OffboardNode:
         autopilot: str,
         tap: Tap | None = None,
         log: Any = sys.stderr,
+        expect_params: dict[str, float] | None = None,
     ) -> None:
         self.s = scenario
         self.plan = plan
@@ -149,6 +201,8 @@ class OffboardNode:
         self.est_h: WrenchEstimate | None = None
         self.estimate_ok = True
         self.hold: dict[str, list[float]] = {"des": [], "kalman": [], "hybrid": []}
+        self.params = ParamCheck(expect_params or {})
+        self.motor_messages = 0
         self.dispatcher = Dispatcher()
         d = self.dispatcher
         d.on("HEARTBEAT", self._on_heartbeat)
@@ -160,6 +214,7 @@ class OffboardNode:
         d.on("NAMED_VALUE_FLOAT", self._on_named_value)
         d.on("COMMAND_ACK", self._on_ack)
         d.on("STATUSTEXT", self._on_statustext)
+        d.on("PARAM_VALUE", self._on_param_value)
         d.on(dialect.imu_message, self._on_imu)
 
     # -- telemetry handlers ------------------------------------------------------------------
@@ -205,6 +260,14 @@ class OffboardNode:
 
     def _on_motors(self, msg: Any) -> None:
         self.motors = self.d.motor_outputs(msg)
+        self.motor_messages += 1
+
+    def _on_param_value(self, msg: Any) -> None:
+        raw = msg.param_id
+        name = (raw.decode("ascii", "replace") if isinstance(raw, bytes) else str(raw)).split(
+            "\x00", 1
+        )[0]
+        self.params.on_value(name, self.d.param_value(float(msg.param_value), int(msg.param_type)))
 
     def _on_named_value(self, msg: Any) -> None:
         name = msg.name
@@ -220,7 +283,10 @@ class OffboardNode:
 
     def _on_statustext(self, msg: Any) -> None:
         text = msg.text.decode("ascii", "replace") if isinstance(msg.text, bytes) else str(msg.text)
-        self._say(f"autopilot: {text.rstrip(chr(0))}")
+        text = text.rstrip(chr(0))
+        self._say(f"autopilot: {text}")
+        # at the sim time of the last IMU sample (STATUSTEXT has no time stamp)
+        self.tap.text(self.t_us, "companion/statustext", text, severity=int(msg.severity))
 
     # -- the control step --------------------------------------------------------------------
 
@@ -281,6 +347,10 @@ class OffboardNode:
             force_n=f_loop,
             estimate_ok=self.estimate_ok,
             calibrated=self.kalman.calibrated and self.hybrid.calibrated,
+            calibration_force_n=self.kalman.calibration_force_n,
+            params_ok=not self.params.pending,
+            params_error=self.params.error(t_us),
+            waiting_for=self._waiting_for(),
         )
         yield_cpu()
         sp, requests = self.mission.step(tel)
@@ -296,6 +366,8 @@ class OffboardNode:
             )
         for req, value in requests:
             out.extend(self._request(req, value, t_us))
+        if self.hb.seen:
+            out.extend(self.d.param_request_read(n) for n in self.params.due(t_us))
         d = self.d
         if self.est is not None and self.estimate_ok:
             # world NED: (x, -y, -z) of W (the bits of * (1, -1, -1)); R @ tau numpy's product
@@ -320,6 +392,15 @@ class OffboardNode:
         self.steps += 1
         yield_cpu()
         self._record(t_us, sp)
+
+    def _waiting_for(self) -> str:
+        """What arming waits for, in words (the ARM timeout's abort line)."""
+        why = []
+        if not self.position_seen:
+            why.append("no LOCAL_POSITION_NED from the autopilot (its estimator has no position)")
+        if self.params.pending:
+            why.append(f"parameters not read back: {', '.join(self.params.pending)}")
+        return "; ".join(why)
 
     @property
     def last_setpoint(self) -> Any:
@@ -369,7 +450,7 @@ class OffboardNode:
         if req is Request.ARM:
             return [d.arm()]
         if req is Request.DISARM:
-            return [d.disarm()]
+            return [d.disarm(force=value > 0.0)]
         if req is Request.JOINT:
             servo = max(-1.0, min(1.0, math.degrees(value) / self.s.arm.servo_range_deg))
             return [d.arm_servo(servo, self.s.arm)]
@@ -396,7 +477,16 @@ class OffboardNode:
         roll, alpha = float(sp.roll_rad), float(sp.alpha_rad)
         fe = self.est.force_e_floats if self.est is not None else None
         fe_sum = (fe[0] + fe[1] + fe[2]) if fe is not None else 0.0
-        if math.isfinite(des + fk + fh + thr + thn + roll + alpha + fe_sum):
+        # the autopilot's own estimate in W (mapped at arming, docs/INTERFACES.md), beside truth
+        p0, p1, p2 = self.pos_ned[0], -self.pos_ned[1], -self.pos_ned[2]
+        off = self.mission.offset_w
+        if off is not None:
+            o0, o1, o2 = off.tolist()
+            p0, p1, p2 = p0 + o0, p1 + o1, p2 + o2
+        v0, v1, v2 = self.vel_ned[0], -self.vel_ned[1], -self.vel_ned[2]
+        if math.isfinite(
+            des + fk + fh + thr + thn + roll + alpha + fe_sum + p0 + p1 + p2 + v0 + v1 + v2
+        ):
             t = int(t_us)
             head = f'{{"t":{t},"p":"companion/'
             fe_line = (
@@ -411,8 +501,10 @@ class OffboardNode:
                 f'{head}thrust_sp_n","v":{thr!r}}}\n'
                 f'{head}thrust_sp_norm","v":{thn!r}}}\n'
                 f'{head}roll_sp_rad","v":{roll!r}}}\n'
-                f'{head}alpha_sp_rad","v":{alpha!r}}}\n',
-                8 if fe is not None else 7,
+                f'{head}alpha_sp_rad","v":{alpha!r}}}\n'
+                f'{head}ap/pos_w","v":[{p0!r},{p1!r},{p2!r}]}}\n'
+                f'{head}ap/vel_w","v":[{v0!r},{v1!r},{v2!r}]}}\n',
+                10 if fe is not None else 9,
             )
             return
         items: list[tuple[str, float | Sequence[float]]] = [
@@ -427,6 +519,8 @@ class OffboardNode:
             ("companion/thrust_sp_norm", thn),
             ("companion/roll_sp_rad", roll),
             ("companion/alpha_sp_rad", alpha),
+            ("companion/ap/pos_w", [p0, p1, p2]),
+            ("companion/ap/vel_w", [v0, v1, v2]),
         ]
         tap.log_many(t_us, items)
 
@@ -460,6 +554,8 @@ class OffboardNode:
             ],
             "steps": self.steps,
             "keepalives": self.keepalives,
+            "motor_messages": self.motor_messages,
+            "params_read_back": dict(self.params.got),
             "sim_time_s": self.t_us * 1e-6,
         }
 
@@ -492,6 +588,14 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=191,
         help="MAVLink component id (191 onboard computer)",
+    )
+    ap.add_argument(
+        "--expect-param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a firmware parameter the run needs: read back before arming, and the mission "
+        "stops before flight naming it when it differs or never comes (repeatable)",
     )
     ap.add_argument(
         "--share-cpu",
@@ -530,6 +634,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         plan = plan_mission(scenario)
     except (model.ModelError, MissionPlanError) as exc:
         return _refuse(f"mission refused before take-off: {exc}")
+    expect: dict[str, float] = {}
+    for item in args.expect_param:
+        name, sep, value = item.partition("=")
+        try:
+            expect[name.strip()] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep or not name.strip():
+            return _refuse(f"--expect-param {item!r}: expected NAME=VALUE with a number")
     signing = None
     if args.signing_key is not None:
         try:
@@ -548,7 +661,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (LinkError, DialectError, ValueError, OSError) as exc:
         return _refuse(f"cannot open {args.connect}: {exc}")
     tap = Tap(args.record_to, source="companion")
-    node = OffboardNode(scenario, plan, link, dialect, args.autopilot, tap)
+    node = OffboardNode(scenario, plan, link, dialect, args.autopilot, tap, expect_params=expect)
     if args.share_cpu and hasattr(os, "sched_yield"):
         node.yield_cpu = os.sched_yield
     node._say(f"plan: {plan.describe()}; listening on {args.connect} ({args.autopilot})")

@@ -169,9 +169,13 @@ class Recorder:
                     rrb.TimeSeriesView(
                         name="roll and joint angle (deg)", contents=list(ANGLE_SERIES)
                     ),
+                    rrb.TimeSeriesView(
+                        name="position: truth and the autopilot's estimate (m, W)",
+                        contents=["/plant/truth/pos_w/**", "/companion/ap/pos_w/**"],
+                    ),
                     rrb.TextLogView(
-                        name="mission phase and autopilot mode",
-                        contents=["/companion/phase", "/autopilot/mode"],
+                        name="mission phase, autopilot mode and messages",
+                        contents=["/companion/phase", "/autopilot/mode", "/companion/statustext"],
                     ),
                 ),
                 column_shares=[3, 2],

@@ -452,6 +452,15 @@ class Dialect(ABC):
             t.system, t.component, raw, _finite(name, value), MAV_PARAM_TYPE_REAL32
         )
 
+    def param_request_read(self, name: str, target: TargetLike = None) -> Msg:
+        """PARAM_REQUEST_READ of one parameter by name (param_index -1); the answer is a
+        PARAM_VALUE in the firmware's encoding (``param_value``)."""
+        t = self._t(target)
+        raw = name.encode("ascii")
+        if len(raw) > 16:
+            raise DialectError(f"parameter name {name!r} is longer than 16 characters")
+        return self.mav.param_request_read_encode(t.system, t.component, raw, -1)
+
     def param_value(self, param_value: float, param_type: int) -> float:
         """The number a PARAM_VALUE (or PARAM_SET) float carries, in this firmware's encoding."""
         if param_type == MAV_PARAM_TYPE_INT32 and self.param_encoding == "bytewise":

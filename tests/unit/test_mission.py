@@ -198,6 +198,9 @@ def test_no_contact_aborts_and_lands() -> None:
     mission, world, log, _ = fly(s, hook=far)
     assert mission.phase is Phase.ABORTED
     assert mission.aborted and "no contact" in mission.abort_reason
+    # the abort line says what was expected and what was seen
+    assert "expected it 0.3 m along the normal" in mission.abort_reason
+    assert "moved" in mission.abort_reason and "threshold" in mission.abort_reason
     ph = phases(log)
     assert ph[ph.index("APPROACH") + 1 :] == ["RETREAT", "LAND", "DISARM", "ABORTED"]
     assert world.p[2] < 0.1 and not world.armed
@@ -331,3 +334,93 @@ def test_slide_off_aborts() -> None:
     mission, _, log, _ = fly(s, hook=slide)
     assert mission.phase is Phase.ABORTED and "slid" in mission.abort_reason
     assert phases(log)[-4:] == ["RETREAT", "LAND", "DISARM", "ABORTED"]
+
+
+def test_local_frame_is_mapped_onto_the_world_at_arming() -> None:
+    # PX4's EKF2 puts its local origin at its first GPS fix, which carries that fix's error:
+    # its LOCAL_POSITION_NED then sits decimetres off the plant's world on the ground. The
+    # mission maps the local frame onto W at arming (the vehicle rests at plan.start_w).
+    s = load_case(3).override({**FRICTIONLESS})
+    origin_error = np.array([0.23, -0.07, 0.56])
+
+    def shifted(world: ToyWorld, tel: Telemetry, mission: Mission) -> None:
+        tel.pos_w = tel.pos_w + origin_error
+
+    mission, world, log, hold_f = fly(s, hook=shifted)
+    assert mission.phase is Phase.DONE, log
+    assert mission.offset_w is not None
+    # the offset is the origin error and the toy's rest height (it starts at z = 0, the plan
+    # at the box's half height): exact, the toy has no estimator noise
+    np.testing.assert_allclose(mission.offset_w, mission.plan.start_w - origin_error, atol=1e-12)
+    assert abs(np.mean(hold_f[len(hold_f) // 2 :]) - mission.plan.force_n) < 0.05 * mission.plan.force_n
+
+
+def test_guarded_approach_finds_a_surface_farther_than_planned() -> None:
+    # The surface 0.4 m farther along the normal than planned (a position estimate that far
+    # off): the reference goes on past the planned contact until the observer sees it.
+    s = load_case(3).override({**FRICTIONLESS})
+
+    def far(world: ToyWorld, tel: Telemetry, mission: Mission) -> None:
+        world.point = np.asarray(s.surface.point_w) + 0.4 * world.n
+
+    mission, _, log, _ = fly(s, hook=far)
+    assert mission.phase is Phase.DONE, log
+    assert "CONTACT" in phases(log)
+
+
+def test_free_air_force_after_calibration_aborts_before_the_approach() -> None:
+    # PX4 with THR_MDL_FAC 0 flew T = u^2 T_max: the observer saw 5.2 N "in free air". The
+    # calibration's force over mission.free_air_force_max_n stops the mission before the approach.
+    s = load_case(3).override({**FRICTIONLESS})
+
+    def bad_map(world: ToyWorld, tel: Telemetry, mission: Mission) -> None:
+        if tel.calibrated:
+            tel.calibration_force_n = 5.2
+
+    mission, _, log, _ = fly(s, hook=bad_map)
+    assert mission.phase is Phase.ABORTED
+    assert "5.20 N in free air" in mission.abort_reason
+    assert "free_air_force_max_n" in mission.abort_reason
+    assert "APPROACH" not in phases(log) and "GOTO_APPROACH" not in phases(log)
+
+
+def test_a_parameter_that_did_not_take_stops_the_run_before_flight() -> None:
+    s = load_case(3).override({**FRICTIONLESS})
+    armed: list[bool] = []
+
+    def wrong(world: ToyWorld, tel: Telemetry, mission: Mission) -> None:
+        tel.params_ok = True
+        tel.params_error = "parameter THR_MDL_FAC is 0 on the autopilot, the run needs 1"
+        armed.append(world.armed)
+
+    mission, world, log, _ = fly(s, hook=wrong)
+    assert mission.phase is Phase.ABORTED and not any(armed)
+    assert "THR_MDL_FAC is 0" in mission.abort_reason
+    assert "TAKEOFF" not in phases(log)
+
+
+def test_arming_waits_for_the_read_back_and_times_out_saying_what_it_waited_for() -> None:
+    s = load_case(3).override({**FRICTIONLESS})
+
+    def never(world: ToyWorld, tel: Telemetry, mission: Mission) -> None:
+        tel.params_ok = False
+        tel.waiting_for = "parameters not read back: THR_MDL_FAC"
+
+    mission, world, log, _ = fly(s, seconds=200.0, hook=never)
+    assert mission.phase is Phase.ABORTED and not world.armed
+    assert "not armed within 120 s" in mission.abort_reason
+    assert "THR_MDL_FAC" in mission.abort_reason
+
+
+def test_takeoff_that_never_gets_there_times_out() -> None:
+    s = load_case(3).override({**FRICTIONLESS})
+
+    def stuck(world: ToyWorld, tel: Telemetry, mission: Mission) -> None:
+        if world.armed:
+            world.p[2] = min(world.p[2], 0.3)  # a vehicle that cannot climb past 0.3 m
+            world.v[2] = min(world.v[2], 0.0)
+
+    mission, _, log, _ = fly(s, seconds=120.0, hook=stuck)
+    assert mission.phase is Phase.ABORTED
+    assert "take-off height 1 m not held within 30 s" in mission.abort_reason
+    assert "m from it at" in mission.abort_reason

@@ -94,6 +94,12 @@ def test_records_are_log_many_lines(tmp_path: Path) -> None:
             fe[1] = math.nan  # a non-finite value takes the log_many path
         node.est = WrenchEstimate(t_us, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), tuple(fe), (0, 0, 0))
         node.est_h = None if k % 7 == 0 else node.est
+        node.pos_ned = tuple(rng.normal(size=3).tolist())  # type: ignore[assignment]
+        node.vel_ned = tuple(rng.normal(size=3).tolist())  # type: ignore[assignment]
+        if k == 100:
+            node.mission.offset_w = np.array([0.1, -0.2, 0.3])  # mapped at arming from here on
+        off = node.mission.offset_w if node.mission.offset_w is not None else np.zeros(3)
+        p, v = node.pos_ned, node.vel_ned
         sp = Setpoint(np.array([1.0, 0, 0, 0]), *rng.normal(size=3).tolist(), 0.1, -0.8, 1.5)
         node._record(t_us, sp)
         fh = node.est_h.f_e_n if node.est_h is not None else math.nan
@@ -108,10 +114,15 @@ def test_records_are_log_many_lines(tmp_path: Path) -> None:
                 ("companion/thrust_sp_norm", float(sp.thrust_norm)),
                 ("companion/roll_sp_rad", float(sp.roll_rad)),
                 ("companion/alpha_sp_rad", float(sp.alpha_rad)),
+                (
+                    "companion/ap/pos_w",
+                    [p[0] + float(off[0]), -p[1] + float(off[1]), -p[2] + float(off[2])],
+                ),
+                ("companion/ap/vel_w", [v[0], -v[1], -v[2]]),
             ],
         )
     node.tap.close()
     ref_tap.close()
     got = (tmp_path / "fast.jsonl").read_text()
     assert got == (tmp_path / "ref.jsonl").read_text()
-    assert got.count("\n") == 8 * 200
+    assert got.count("\n") == 10 * 200
