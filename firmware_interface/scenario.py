@@ -274,11 +274,13 @@ class WorldConfig:
     home_lon_deg: float = _p(8.545594, "deg", -180.0, 180.0, "longitude of the world origin")
     home_alt_m: float = _p(488.0, "m", -500.0, 9000.0, "AMSL altitude of the world origin")
     mag_field_ned_gauss: tuple[float, float, float] = _p(
-        [0.21523, 0.00771, 0.42741],
+        [0.21739, 0.01360, 0.43041],
         "gauss",
         -1.0,
         1.0,
-        "Earth magnetic field in NED at home",
+        "Earth magnetic field in NED at home: the WMM tables PX4 looks the default home up in "
+        "(declination 3.58 deg, inclination 63.16 deg, 0.4824 gauss; EKF2 checks the measured "
+        "field against them)",
         length=3,
     )
     ground: bool = _p(True, "", desc="a ground plane at z = 0")
@@ -314,30 +316,94 @@ class SensorsConfig:
     noise: bool = _p(True, "", desc="white noise on every sensor")
     bias: bool = _p(True, "", desc="turn-on bias and bias random walk on the IMU")
     gyro_noise_density: float = _p(
-        1.8665e-4, "rad/s/sqrt(Hz)", 0.0, 1.0, "gyro white noise density"
+        1.8665e-4, "rad/s/sqrt(Hz)", 0.0, 1.0, "gyro white noise density (ADIS16448, Gazebo's)"
     )
     gyro_bias_random_walk: float = _p(
-        3.8785e-5, "rad/s^2/sqrt(Hz)", 0.0, 1.0, "gyro bias random walk"
+        3.8785e-5,
+        "rad/s^2/sqrt(Hz)",
+        0.0,
+        1.0,
+        "gyro bias random walk (Gazebo's ADIS16448 figure; EKF2_GYR_B_NOISE and "
+        "EK3_GBIAS_P_NSE assume 1e-3, more)",
     )
     gyro_turn_on_bias_max: float = _p(
-        8.7e-3, "rad/s", 0.0, 1.0, "gyro turn-on bias bound (uniform)"
+        8.7e-3,
+        "rad/s",
+        0.0,
+        1.0,
+        "gyro turn-on bias bound (uniform; Gazebo's ADIS16448 figure: both EKFs learn a gyro "
+        "bias at rest within seconds)",
     )
     accel_noise_density: float = _p(
-        1.86e-3, "m/s^2/sqrt(Hz)", 0.0, 10.0, "accelerometer white noise density"
+        1.86e-3,
+        "m/s^2/sqrt(Hz)",
+        0.0,
+        10.0,
+        "accelerometer white noise density (ADIS16448, Gazebo's)",
     )
     accel_bias_random_walk: float = _p(
-        6.0e-3, "m/s^3/sqrt(Hz)", 0.0, 10.0, "accelerometer bias random walk"
+        4.0e-4,
+        "m/s^3/sqrt(Hz)",
+        0.0,
+        10.0,
+        "accelerometer bias random walk: the rate random walk whose Allan deviation reaches the "
+        "ADIS16448's 0.25 mg in-run bias stability at 100 s (Gazebo's 6e-3 is twice what "
+        "EKF2_ACC_B_NOISE 3e-3 assumes)",
     )
     accel_turn_on_bias_max: float = _p(
-        0.196, "m/s^2", 0.0, 10.0, "accelerometer turn-on bias bound (uniform)"
+        0.02,
+        "m/s^2",
+        0.0,
+        10.0,
+        "accelerometer bias at switch-on as the autopilot sees it (uniform bound): the residual "
+        "of its accelerometer calibration (PX4 CAL_ACC*_OFF, ArduPilot INS_ACCOFFS), ~2 mg; the "
+        "raw ADIS16448 turn-on bias (0.196, Gazebo's) is what that calibration removes",
     )
     mag_noise_density: float = _p(
-        4.0e-4, "gauss/sqrt(Hz)", 0.0, 1.0, "magnetometer white noise density"
+        4.0e-4, "gauss/sqrt(Hz)", 0.0, 1.0, "magnetometer white noise density (Gazebo's)"
     )
-    baro_noise_pa: float = _p(1.0, "Pa", 0.0, 1000.0, "barometer RMS noise")
-    gps_pos_noise_h_m: float = _p(0.2, "m", 0.0, 100.0, "GPS horizontal position noise (1 sigma)")
-    gps_pos_noise_v_m: float = _p(0.4, "m", 0.0, 100.0, "GPS vertical position noise (1 sigma)")
-    gps_vel_noise_m_s: float = _p(0.05, "m/s", 0.0, 10.0, "GPS velocity noise (1 sigma)")
+    baro_noise_pa: float = _p(
+        1.0, "Pa", 0.0, 1000.0, "barometer RMS noise (Gazebo's; ~8.5 cm of height at 488 m)"
+    )
+    gps_pos_noise_h_m: float = _p(
+        0.005,
+        "m",
+        0.0,
+        100.0,
+        "GPS horizontal white position noise per sample (1 sigma): an RTK receiver's "
+        "sample-to-sample jitter; the error that matters is the correlated gps_pos_bias_*",
+    )
+    gps_pos_noise_v_m: float = _p(
+        0.01, "m", 0.0, 100.0, "GPS vertical white position noise per sample (1 sigma)"
+    )
+    gps_pos_bias_h_m: float = _p(
+        0.02,
+        "m",
+        0.0,
+        100.0,
+        "GPS horizontal correlated error, stationary 1 sigma per axis (first-order "
+        "Gauss-Markov): an RTK-fixed receiver (1-2 cm CEP), what cm-level contact work "
+        "outdoors flies with; a standalone receiver is ~1 m",
+    )
+    gps_pos_bias_v_m: float = _p(
+        0.03,
+        "m",
+        0.0,
+        100.0,
+        "GPS vertical correlated error, stationary 1 sigma: 1.5 x the horizontal, the "
+        "vacc / hacc ratio EKF2 assumes",
+    )
+    gps_pos_bias_tau_s: float = _p(
+        60.0,
+        "s",
+        0.1,
+        1.0e5,
+        "correlation time of the GPS error (multipath and atmosphere change over minutes; the "
+        "time Gazebo classic's gps plugin names)",
+    )
+    gps_vel_noise_m_s: float = _p(
+        0.05, "m/s", 0.0, 10.0, "GPS velocity noise (1 sigma; a u-blox receiver's 0.05 m/s)"
+    )
     gps_eph_m: float = _p(1.0, "m", 0.0, 100.0, "reported eph")
     gps_epv_m: float = _p(1.0, "m", 0.0, 100.0, "reported epv")
     gps_satellites: int = _p(10, "", 0, 40, "satellites_visible")

@@ -11,7 +11,13 @@ not change another's noise sequence.
   ``sensors.bias`` switch them.
 - Magnetometer: the world field (NED, gauss) rotated into FRD, plus white noise.
 - Barometer: ISA pressure (hPa), pressure altitude and temperature at the true AMSL altitude.
-- GPS: lat/lon (1e7 deg), alt (mm AMSL), NED velocity (cm/s), white noise; fix 3.
+- GPS: lat/lon (1e7 deg), alt (mm AMSL), NED velocity (cm/s); fix 3. The position error is a
+  receiver's: a slow part, a first-order Gauss-Markov process per axis (correlation time
+  ``gps_pos_bias_tau_s``, stationary sigma ``gps_pos_bias_h_m`` / ``_v_m``, started from its
+  stationary distribution so the first fix is no worse than any other), plus small white noise
+  (``gps_pos_noise_h_m`` / ``_v_m``). Gazebo classic's gps plugin has the same structure (a
+  random-walk bias pulled back with a correlation time, plus white noise); PX4 SIH's
+  sensor_gps_sim of this PX4 draws white noise only. docs/SENSORS.md has the figures' reasons.
 - Motion capture (optional): position NED and attitude with small white noise, for ODOMETRY.
 
 Noise is drawn in blocks (one ``standard_normal`` call per few hundred samples) to keep the
@@ -190,7 +196,7 @@ class SensorSuite:
         self.imu = ImuModel(cfg, g_imu)
         self._n_mag = _Normal(g_mag, 3)
         self._n_baro = _Normal(g_baro, 1)
-        self._n_gps = _Normal(g_gps, 6)
+        self._n_gps = _Normal(g_gps, 9)
         self._n_mocap = _Normal(g_mocap, 6)
         self._mag_sched = _Schedule(cfg.mag_rate_hz)
         self._baro_sched = _Schedule(cfg.baro_rate_hz)
@@ -205,6 +211,15 @@ class SensorSuite:
         self._gps_h = cfg.gps_pos_noise_h_m if noise else 0.0
         self._gps_v = cfg.gps_pos_noise_v_m if noise else 0.0
         self._gps_vel = cfg.gps_vel_noise_m_s if noise else 0.0
+        # the correlated GPS error (N, E, D), from its stationary distribution at switch-on
+        self._gps_bias_sigma = (
+            (cfg.gps_pos_bias_h_m, cfg.gps_pos_bias_h_m, cfg.gps_pos_bias_v_m)
+            if noise
+            else (0.0, 0.0, 0.0)
+        )
+        self._gps_tau_us = cfg.gps_pos_bias_tau_s * 1e6
+        self.gps_bias_ned = [float(x) for x in g_gps.standard_normal(3) * self._gps_bias_sigma]
+        self._gps_last_us: int | None = None
         self._mocap_m = cfg.mocap_noise_m if noise else 0.0
         self._mocap_rad = cfg.mocap_noise_rad if noise else 0.0
         self.accel_frd: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -290,9 +305,19 @@ class SensorSuite:
     ) -> GpsSample:
         cfg, w = self._cfg, self._world
         n = self._n_gps.row()
-        north = pos_w[0] + self._gps_h * n[0]
-        east = -pos_w[1] + self._gps_h * n[1]
-        down = -pos_w[2] + self._gps_v * n[2]
+        b = self.gps_bias_ned
+        if self._gps_last_us is not None:
+            # exact discretization of db = -b / tau dt + sigma sqrt(2 / tau) dW over the gap
+            a = math.exp(-(t_us - self._gps_last_us) / self._gps_tau_us)
+            k = math.sqrt(max(0.0, 1.0 - a * a))
+            sg = self._gps_bias_sigma
+            b[0] = a * b[0] + k * sg[0] * n[6]
+            b[1] = a * b[1] + k * sg[1] * n[7]
+            b[2] = a * b[2] + k * sg[2] * n[8]
+        self._gps_last_us = t_us
+        north = pos_w[0] + b[0] + self._gps_h * n[0]
+        east = -pos_w[1] + b[1] + self._gps_h * n[1]
+        down = -pos_w[2] + b[2] + self._gps_v * n[2]
         vn = vel_w[0] + self._gps_vel * n[3]
         ve = -vel_w[1] + self._gps_vel * n[4]
         vd = -vel_w[2] + self._gps_vel * n[5]

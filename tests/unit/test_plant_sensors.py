@@ -38,15 +38,16 @@ def test_white_noise_density_times_sqrt_rate() -> None:
 def test_turn_on_bias_within_bound_and_random_walk_grows_like_sqrt_t() -> None:
     cfg = load_case(3).sensors
     quiet = cfg.__class__(**{**cfg.__dict__, "noise": False})
+    ab, gb = cfg.accel_turn_on_bias_max, cfg.gyro_turn_on_bias_max
     ends = []
     for seed in range(200):
         imu = ImuModel(quiet, np.random.default_rng(seed))
         b0 = list(imu.accel_bias)
-        assert all(abs(b) <= 0.196 for b in b0) and all(abs(b) <= 8.7e-3 for b in imu.gyro_bias)
+        assert all(abs(b) <= ab for b in b0) and all(abs(b) <= gb for b in imu.gyro_bias)
         a, _ = _samples(imu, 250)  # 1 s
         ends.append(a[-1, 0] - b0[0])
-    # after 1 s the random walk has sigma rw * sqrt(1 s) = 6e-3; 200 runs estimate it to ~5 %
-    assert np.std(ends) == pytest.approx(6e-3, rel=0.2)
+    # after 1 s the random walk has sigma rw * sqrt(1 s); 200 runs estimate it to ~5 %
+    assert np.std(ends) == pytest.approx(cfg.accel_bias_random_walk, rel=0.2)
 
 
 def test_switches_off_give_the_truth_exactly() -> None:
@@ -88,7 +89,7 @@ def test_units_of_mag_baro_gps_at_a_known_pose() -> None:
     R = (0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0)
     q = (math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4))
     s.update(0, DT, (10.0, 5.0, 2.0), (1.0, -1.0, 0.5), R, q, (0.0, 0.0, 9.8), (0.0, 0.0, 0.1))
-    mn, me, md = 0.21523, 0.00771, 0.42741
+    mn, me, md = load_case(3).world.mag_field_ned_gauss
     # m_W (NWU) = (mn, -me, -md); m_B = R^T m_W = (-me, -mn, -md); FRD = (-me, mn, md)
     np.testing.assert_allclose(s.mag_frd, (-me, mn, md), atol=1e-12)
     assert s.baro.abs_pressure_hpa == pytest.approx(
@@ -106,3 +107,85 @@ def test_units_of_mag_baro_gps_at_a_known_pose() -> None:
     np.testing.assert_allclose(m.pos_ned, (10.0, -5.0, -2.0), atol=1e-12)
     np.testing.assert_allclose(m.q_ned_frd, frames.quat_w_b_to_ned_frd(q), atol=1e-12)
     np.testing.assert_allclose(m.omega_frd, (0.0, 0.0, -0.1), atol=1e-12)
+
+
+def test_default_field_is_the_one_px4_looks_the_home_up_in() -> None:
+    # PX4's WMM tables at the default home (ULog estimator_status mag_inclination_ref_deg 63.157,
+    # mag_strength_ref_gs 0.48239; the declination table of the build: 3.579 deg); the five
+    # decimals of the scenario's gauss figures hold the angles to 0.005 deg
+    mn, me, md = load_case(3).world.mag_field_ned_gauss
+    assert math.degrees(math.atan2(me, mn)) == pytest.approx(3.579, abs=0.005)
+    assert math.degrees(math.atan2(md, math.hypot(mn, me))) == pytest.approx(63.157, abs=0.005)
+    assert math.sqrt(mn * mn + me * me + md * md) == pytest.approx(0.48239, abs=2e-5)
+
+
+def _still(s: SensorSuite, t_us: int, dt_s: float) -> None:
+    s.update(
+        t_us,
+        dt_s,
+        (0.0, 0.0, 0.0),
+        (0.0, 0.0, 0.0),
+        IDENT,
+        (1.0, 0.0, 0.0, 0.0),
+        (0.0, 0.0, 9.8),
+        (0.0, 0.0, 0.0),
+    )
+
+
+def test_gps_first_fix_carries_the_stationary_error_not_more() -> None:
+    cfg = load_case(3).sensors
+    first = []
+    for seed in range(2000):
+        s = SensorSuite(load_case(3), np.random.default_rng(seed))
+        _still(s, 0, DT)
+        g = s.gps
+        assert g is not None
+        first.append((list(s.gps_bias_ned), g.alt_mm * 1e-3 - 488.0))
+    b = np.array([f[0] for f in first])
+    alt_err = np.array([f[1] for f in first])
+    # 2000 independent draws estimate a sigma to 1 / sqrt(2 * 2000) = 1.6 %: 6 % is ~4 of that
+    assert b[:, 0].std() == pytest.approx(cfg.gps_pos_bias_h_m, rel=0.06)
+    assert b[:, 1].std() == pytest.approx(cfg.gps_pos_bias_h_m, rel=0.06)
+    assert b[:, 2].std() == pytest.approx(cfg.gps_pos_bias_v_m, rel=0.06)
+    # the fix itself: correlated plus white part (alt in whole mm: 0.3 mm of rounding, negligible)
+    sigma_v = math.hypot(cfg.gps_pos_bias_v_m, cfg.gps_pos_noise_v_m)
+    assert alt_err.std() == pytest.approx(sigma_v, rel=0.06)
+    assert abs(alt_err.mean()) < 4 * sigma_v / math.sqrt(2000)
+
+
+def test_gps_error_is_first_order_gauss_markov_with_its_correlation_time() -> None:
+    tau_s = 2.0
+    s = SensorSuite(
+        load_case(3).override({"sensors.gps_pos_bias_tau_s": tau_s}), np.random.default_rng(5)
+    )
+    n, period_us = 40_000, 100_000  # 10 Hz for 4000 s = 2000 correlation times
+    bias = np.empty((n, 3))
+    for k in range(n):
+        _still(s, k * period_us, 0.1)
+        bias[k] = s.gps_bias_ned
+    cfg = load_case(3).sensors
+    # 2000 correlation times estimate a sigma to ~2.2 % (AR(1) with phi = exp(-0.05)): 10 %
+    assert bias[:, 0].std() == pytest.approx(cfg.gps_pos_bias_h_m, rel=0.1)
+    assert bias[:, 2].std() == pytest.approx(cfg.gps_pos_bias_v_m, rel=0.1)
+    lag = round(tau_s * 1e6 / period_us)  # one correlation time: exp(-1)
+    for i in range(3):
+        x = bias[:, i] - bias[:, i].mean()
+        rho = float(np.dot(x[:-lag], x[lag:]) / np.dot(x, x))
+        # the lag-tau autocorrelation of this AR(1) is estimated to ~0.03 (Bartlett): 0.1
+        assert rho == pytest.approx(math.exp(-1.0), abs=0.1)
+
+
+def test_gps_white_part_alone() -> None:
+    s = SensorSuite(
+        load_case(3).override({"sensors.gps_pos_bias_h_m": 0.0, "sensors.gps_pos_bias_v_m": 0.0}),
+        np.random.default_rng(7),
+    )
+    alt = []
+    for k in range(5000):
+        _still(s, k * 100_000, 0.1)
+        g = s.gps
+        assert g is not None
+        alt.append(g.alt_mm * 1e-3 - 488.0)
+    assert s.gps_bias_ned == [0.0, 0.0, 0.0]
+    # 5000 samples estimate sigma to 1 %; mm rounding adds 0.3 mm in quadrature: 5 %
+    assert np.std(alt) == pytest.approx(load_case(3).sensors.gps_pos_noise_v_m, rel=0.05)
