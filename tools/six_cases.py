@@ -2,9 +2,13 @@
 """Run the paper's six cases (and optional extra poses) in closed loop and print the README table.
 
     .venv/bin/python tools/six_cases.py [--out runs/six] [--extra 45:12 --extra=-75:-20] [--json]
+    .venv/bin/python tools/six_cases.py --autopilot px4 ardupilot [--speed 4]   # real firmware
 
-Each case is one full-lockstep `udt-sitl run`; the table compares the true steady-state contact
-force and thrust with the model (Table I) and lists settle time, slide and observer error.
+Each case is one `udt-sitl run` (full lockstep with the simulated autopilot and with PX4;
+ArduPilot paced at --speed, it needs the wall clock); the table compares the true
+steady-state contact force and thrust with the model (Table I) and lists settle time, slide
+and observer error, and whether the run met its autopilot's bounds (udt_sitl.summary.BOUNDS).
+Real firmware needs PX4_SITL_BIN / ARDUPILOT_SITL_BIN (README).
 """
 
 from __future__ import annotations
@@ -16,8 +20,10 @@ from pathlib import Path
 
 from firmware_interface.scenario import load_case
 from udt_sitl.launcher import apply_overrides, run
+from udt_sitl.summary import bound_failures
 
 COLUMNS = (
+    ("autopilot", "autopilot", "{}"),
     ("case", "case", "{}"),
     ("beta_deg", "beta (deg)", "{:.0f}"),
     ("roll_deg_desired", "phi_d (deg)", "{:.1f}"),
@@ -30,7 +36,8 @@ COLUMNS = (
     ("settle_time_s", "settle (s)", "{:.2f}"),
     ("slide_m", "slide (mm)", "{:.1f}"),
     ("observer_rms_n", "obs RMS (N)", "{:.3f}"),
-    ("mission_ok", "ok", "{}"),
+    ("sim_time_s", "sim (s)", "{:.0f}"),
+    ("bounds_ok", "bounds", "{}"),
 )
 
 
@@ -70,6 +77,19 @@ def main() -> int:
         default=[],
         help="an extra pose BETA:ROLL (deg) on case 3's scenario; repeat it; negative: --extra=-75:-20",
     )
+    p.add_argument(
+        "--autopilot",
+        nargs="+",
+        choices=("sim", "px4", "ardupilot"),
+        default=["sim"],
+        help="one table for each in turn (default: the simulated autopilot)",
+    )
+    p.add_argument(
+        "--speed",
+        type=float,
+        default=4.0,
+        help="real-time factor of ArduPilot runs (--speedup; default 4)",
+    )
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     rows = []
@@ -77,17 +97,35 @@ def main() -> int:
     for spec in args.extra:
         b, r = (float(x) for x in spec.split(":"))
         jobs.append((f"beta{b:g}_roll{r:g}", apply_overrides(load_case(3), beta_deg=b, roll_deg=r)))
-    for name, s in jobs:
-        print(f"running {name} ...", file=sys.stderr, flush=True)
-        res = run(s, Path(args.out) / name)
-        r = row(res.summary)
-        r["case"] = s.case if s.case is not None else name
-        rows.append(r)
+    for ap in args.autopilot:
+        for name, s in jobs:
+            print(f"running {ap} {name} ...", file=sys.stderr, flush=True)
+            if ap == "sim":
+                res = run(s, Path(args.out) / name, record=False)
+            else:
+                # real firmware: boot, EKF alignment and (ArduPilot) GPS lock come first
+                s = apply_overrides(s, duration_s=max(s.run.duration_s, 150.0))
+                res = run(
+                    s,
+                    Path(args.out) / ap / name,
+                    autopilot=ap,
+                    realtime=ap == "ardupilot",
+                    speed=args.speed,
+                    record=False,
+                )
+            r = row(res.summary)
+            r["case"] = s.case if s.case is not None else name
+            r["autopilot"] = ap
+            misses = bound_failures(res.summary, ap)
+            r["bounds_ok"] = not misses
+            if misses:
+                print(f"  {ap} {name}: {'; '.join(misses)}", file=sys.stderr, flush=True)
+            rows.append(r)
     if args.json:
         print(json.dumps(rows, indent=2, default=str))
     else:
         print(markdown(rows))
-    return 0 if all(r["mission_ok"] for r in rows) else 1
+    return 0 if all(r["bounds_ok"] for r in rows) else 1
 
 
 if __name__ == "__main__":

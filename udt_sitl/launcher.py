@@ -45,6 +45,7 @@ from udt_sitl.sitl import (
     SitlError,
     ardupilot_sitl_params,
     claim_instance,
+    px4_sitl_params,
     sitl_binary,
 )
 from udt_sitl.summary import desired_pose, json_safe, summarize
@@ -249,7 +250,11 @@ class Stack:
         speed = self.speed if self.realtime else None
         if self.autopilot == "px4":
             return Px4Sitl(
-                sitl_binary("PX4_SITL_BIN", self.env), self.out / "px4", instance, speed=speed
+                sitl_binary("PX4_SITL_BIN", self.env),
+                self.out / "px4",
+                instance,
+                px4_sitl_params(s.vehicle),
+                speed=speed,
             )
         w = s.world
         return ArduPilotSitl(

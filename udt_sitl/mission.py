@@ -87,6 +87,8 @@ CLIMB_SPEED_M_S = 0.5
 TRANSIT_SPEED_M_S = 0.4
 LAND_SPEED_M_S = 0.4
 ROLL_RAMP_S = 1.0  # CONTACT: roll from the position loop's value to phi_d
+ROLL_REACHED = 0.9  # CONTACT ends once the roll has come this fraction of the way to phi_d
+CONTACT_ROLL_TIMEOUT_US = 4_000_000  # ... or after this long in CONTACT
 JOINT_TOL_RAD = math.radians(2.0)
 JOINT_SETTLE_US = 1_000_000  # let the vehicle settle after the joint moved, before calibrating
 JOINT_NO_FEEDBACK_US = 4_000_000  # without ARM_JOINT telemetry, assume the joint got there
@@ -808,13 +810,32 @@ class Mission:
         c = self.c
         yaw, pitch = self._yaw_pitch_in_contact(tel)
         if ph is Phase.CONTACT:
-            s = min(1.0, self._elapsed(t) / (ROLL_RAMP_S * 1e6))
-            roll = self._roll_start + s * (self.plan.roll_rad - self._roll_start)
+            s_t = min(1.0, self._elapsed(t) / (ROLL_RAMP_S * 1e6))
+            roll = self._roll_start + s_t * (self.plan.roll_rad - self._roll_start)
+            # The contact feedforward follows the roll the vehicle has reached, not only the
+            # ramp's clock: pinned at the tip the roll pivot is slow (PX4's gains, tuned for
+            # free flight, take seconds), and a thrust ahead of the roll pushes the tool up
+            # the surface instead of into it.
+            R = tel.R_W_B
+            roll_now = math.atan2(float(R[2, 1]), float(R[2, 2]))
+            span = self.plan.roll_rad - self._roll_start
+            s_r = (
+                1.0
+                if abs(span) < 1e-3
+                else min(1.0, max(0.0, (roll_now - self._roll_start) / span))
+            )
+            s = min(s_t, s_r)
             T = self._contact_thrust(tel, s)
-            if s >= 1.0:
-                self._go(
-                    t, Phase.INTERACT, f"roll at phi_d = {math.degrees(self.plan.roll_rad):.2f} deg"
+            reached = s_r >= ROLL_REACHED
+            if s_t >= 1.0 and (reached or self._elapsed(t) > CONTACT_ROLL_TIMEOUT_US):
+                why = (
+                    f"roll at phi_d = {math.degrees(self.plan.roll_rad):.2f} deg"
+                    if reached
+                    else f"roll {math.degrees(roll_now):.2f} deg short of phi_d = "
+                    f"{math.degrees(self.plan.roll_rad):.2f} deg after "
+                    f"{CONTACT_ROLL_TIMEOUT_US / 1e6:g} s: the force loop takes over"
                 )
+                self._go(t, Phase.INTERACT, why)
                 self._t_ok = None
                 self._t_low = None
             return T, roll, pitch, yaw, s * self.plan.force_n

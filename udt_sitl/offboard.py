@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from firmware_interface.dialects import Dialect, DialectError, get_dialect
+from firmware_interface.dialects import Dialect, DialectError, Target, get_dialect
 from firmware_interface.link import Dispatcher, HeartbeatMonitor, Link, LinkError, wall_clock
 from firmware_interface.scenario import Scenario, ScenarioError, resolve
 from firmware_interface.signing import SigningConfig, SigningError, load_key
@@ -225,12 +225,22 @@ class OffboardNode:
     def _on_heartbeat(self, msg: Any) -> None:
         if not self.d.is_autopilot(msg):
             return  # a GCS or another companion
+        src = Target(msg.get_srcSystem(), msg.get_srcComponent())
+        if self.heartbeats == 0:
+            # commands and setpoints go to the autopilot that answered (PX4 instance N is
+            # system N + 1: rcS sets MAV_SYS_ID from the instance)
+            self.d.target = src
+        elif src != self.d.target:
+            return  # another autopilot on the same link
         self.heartbeats += 1
         self.armed = self.d.is_armed(msg)
         self.mode = self.d.decode_mode(msg)
         # HEARTBEAT has no time stamp: it counts at the sim time of the next IMU sample.
         self._hb_pending = True
-        if self.imu_count < 3:
+        if self.heartbeats <= 3:
+            # on the autopilot's first heartbeats (PX4's onboard link may stream HIGHRES_IMU
+            # before its first one): the setup parameters and the streams, three times over
+            # for a lossy link
             self._request_streams()
 
     def _request_streams(self) -> None:

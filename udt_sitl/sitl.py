@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import math
 import os
 import re
 import shutil
@@ -32,6 +33,8 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
+
+from firmware_interface.scenario import VehicleConfig
 
 __all__ = [
     "ARDUPILOT_SITL_PARAMS",
@@ -42,6 +45,7 @@ __all__ = [
     "claim_instance",
     "px4_bin_links",
     "px4_rc_params",
+    "px4_sitl_params",
     "sitl_binary",
 ]
 
@@ -52,12 +56,32 @@ class SitlError(RuntimeError):
     """A SITL binary cannot be found or prepared (the message says which and why)."""
 
 
-#: PX4 parameters of a SITL run against this plant. THR_MDL_FAC 1: the plant's rotors give
+#: PX4 parameters of every SITL run against this plant. THR_MDL_FAC 1: the plant's rotors give
 #: thrust k_f (c omega_max)^2 for a motor command c, and PX4's default 0 passes the normalized
 #: thrust u through as c (T = u^2 T_max); at 1 PX4 outputs c = sqrt(u), so T = u T_max, the
-#: companion's mapping (docs/INTERFACES.md). On a real vehicle THR_MDL_FAC belongs to its
-#: motors: the companion does not set it.
-PX4_SITL_PARAMS: dict[str, float] = {"THR_MDL_FAC": 1.0}
+#: companion's mapping (docs/INTERFACES.md). MC_RR_INT_LIM / MC_PR_INT_LIM 1: pinned at the
+#: tool tip the vehicle needs a steady roll torque (the contact force's lever about the CoG)
+#: beyond the default 0.3 of normalized torque, where the rate integrator saturated and PX4
+#: held the roll 2.6 deg short of phi_d. On a real vehicle these belong to its motors and
+#: its tuning: the companion does not set them.
+PX4_SITL_PARAMS: dict[str, float] = {"THR_MDL_FAC": 1.0, "MC_RR_INT_LIM": 1.0, "MC_PR_INT_LIM": 1.0}
+
+
+def px4_sitl_params(vehicle: VehicleConfig) -> dict[str, float]:
+    """PX4_SITL_PARAMS and the airframe's geometry as the plant's (as a Gazebo model and its
+    airframe file agree): the rotor positions CA_ROTORn_PX / PY (FRD, m, PX4 quad-X order) and
+    the moment coefficients CA_ROTORn_KM (drag torque over thrust, + for CCW), so that PX4's
+    control allocation turns a normalized torque into the motor differential the plant
+    answers to (none_iris assumes the Iris's 0.15 / 0.25 m and 0.05)."""
+    out = dict(PX4_SITL_PARAMS)
+    for i, (bearing, ccw) in enumerate(
+        zip(vehicle.rotor_yaw_deg_frd, vehicle.rotor_ccw, strict=True)
+    ):
+        a = math.radians(bearing)
+        out[f"CA_ROTOR{i}_PX"] = round(vehicle.rotor_arm_m * math.cos(a), 6)
+        out[f"CA_ROTOR{i}_PY"] = round(vehicle.rotor_arm_m * math.sin(a), 6)
+        out[f"CA_ROTOR{i}_KM"] = round(vehicle.k_m_over_k_f if ccw else -vehicle.k_m_over_k_f, 6)
+    return out
 
 
 def ardupilot_sitl_params(servo: int) -> dict[str, float]:

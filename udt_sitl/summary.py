@@ -194,6 +194,41 @@ def summarize(
     return out
 
 
+#: What a run must show (issues 6 and 12): force and thrust within a fraction of the model's,
+#: settle within a time, no lost contact, a slide under a distance. The simulated autopilot is
+#: held to its own tighter force and settle bounds; real PX4 / ArduPilot, with their own
+#: estimators and gains, to the real-firmware ones.
+BOUNDS: dict[str, dict[str, float]] = {
+    "sim": {"force": 0.02, "thrust": 0.03, "settle_s": 3.0, "slide_m": 0.02},
+    "px4": {"force": 0.03, "thrust": 0.03, "settle_s": 5.0, "slide_m": 0.02},
+    "ardupilot": {"force": 0.03, "thrust": 0.03, "settle_s": 5.0, "slide_m": 0.02},
+}
+
+
+def bound_failures(sm: dict[str, Any], autopilot: str = "sim") -> list[str]:
+    """The bounds a run's summary misses (empty: every one met), each in words."""
+    b = BOUNDS[autopilot]
+    out: list[str] = []
+    if not sm.get("mission_ok"):
+        out.append(f"mission not DONE (final phase {sm.get('final_phase')})")
+    for key, want, tol in (
+        ("force_true_ss_n", "force_desired_n", b["force"]),
+        ("thrust_ss_n", "thrust_desired_n", b["thrust"]),
+    ):
+        got, des = sm.get(key), sm.get(want)
+        if got is None or des is None or not abs(got - des) <= tol * des:
+            out.append(f"{key} {got} not within {100 * tol:g} % of {des}")
+    st = sm.get("settle_time_s")
+    if st is None or not st <= b["settle_s"]:
+        out.append(f"settle_time_s {st} over {b['settle_s']:g} s")
+    if sm.get("contact_lost") is not False:
+        out.append("contact lost")
+    sl = sm.get("slide_m")
+    if sl is None or not sl <= b["slide_m"]:
+        out.append(f"slide_m {sl} over {b['slide_m']:g} m")
+    return out
+
+
 def _rms_error(
     te: np.ndarray, est: np.ndarray, tf: np.ndarray, truth: np.ndarray, lo: int, hi: int
 ) -> float:

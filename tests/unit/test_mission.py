@@ -346,7 +346,7 @@ def test_local_frame_is_mapped_onto_the_world_at_arming() -> None:
     def shifted(world: ToyWorld, tel: Telemetry, mission: Mission) -> None:
         tel.pos_w = tel.pos_w + origin_error
 
-    mission, world, log, hold_f = fly(s, hook=shifted)
+    mission, _world, log, hold_f = fly(s, hook=shifted)
     assert mission.phase is Phase.DONE, log
     assert mission.offset_w is not None
     # the offset is the origin error and the toy's rest height (it starts at z = 0, the plan
@@ -393,7 +393,7 @@ def test_a_parameter_that_did_not_take_stops_the_run_before_flight() -> None:
         tel.params_error = "parameter THR_MDL_FAC is 0 on the autopilot, the run needs 1"
         armed.append(world.armed)
 
-    mission, world, log, _ = fly(s, hook=wrong)
+    mission, _world, log, _ = fly(s, hook=wrong)
     assert mission.phase is Phase.ABORTED and not any(armed)
     assert "THR_MDL_FAC is 0" in mission.abort_reason
     assert "TAKEOFF" not in phases(log)
@@ -406,7 +406,7 @@ def test_arming_waits_for_the_read_back_and_times_out_saying_what_it_waited_for(
         tel.params_ok = False
         tel.waiting_for = "parameters not read back: THR_MDL_FAC"
 
-    mission, world, log, _ = fly(s, seconds=200.0, hook=never)
+    mission, world, _log, _ = fly(s, seconds=200.0, hook=never)
     assert mission.phase is Phase.ABORTED and not world.armed
     assert "not armed within 120 s" in mission.abort_reason
     assert "THR_MDL_FAC" in mission.abort_reason
@@ -420,7 +420,7 @@ def test_takeoff_that_never_gets_there_times_out() -> None:
             world.p[2] = min(world.p[2], 0.3)  # a vehicle that cannot climb past 0.3 m
             world.v[2] = min(world.v[2], 0.0)
 
-    mission, _, log, _ = fly(s, seconds=120.0, hook=stuck)
+    mission, _, _log, _ = fly(s, seconds=120.0, hook=stuck)
     assert mission.phase is Phase.ABORTED
     assert "take-off height 1 m not held within 30 s" in mission.abort_reason
     assert "m from it at" in mission.abort_reason

@@ -148,3 +148,24 @@ def test_launcher_refuses_timeouts_in_the_wrong_order(tmp_path: Path) -> None:
     with pytest.raises(ScenarioError, match=r"must be below run\.lockstep_timeout_s"):
         run(s, tmp_path / "x", record=False)
     assert not (tmp_path / "x" / "plant.jsonl").exists()  # refused before anything started
+
+
+def test_bound_failures_name_each_missed_bound() -> None:
+    from udt_sitl.summary import bound_failures
+
+    ok = {
+        "mission_ok": True,
+        "force_true_ss_n": 1.71,
+        "force_desired_n": 1.6895,
+        "thrust_ss_n": 8.50,
+        "thrust_desired_n": 8.4258,
+        "settle_time_s": 3.7,
+        "contact_lost": False,
+        "slide_m": 0.001,
+    }
+    # +1.2 % force and 3.7 s settle: inside the real-firmware bounds, outside the sim's settle
+    assert bound_failures(ok, "px4") == []
+    assert bound_failures(ok, "sim") == ["settle_time_s 3.7 over 3 s"]
+    bad = {**ok, "force_true_ss_n": 1.80, "slide_m": 0.03, "contact_lost": True}
+    misses = bound_failures(bad, "ardupilot")
+    assert len(misses) == 3 and "force_true_ss_n" in misses[0]
