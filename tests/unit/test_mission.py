@@ -352,7 +352,10 @@ def test_local_frame_is_mapped_onto_the_world_at_arming() -> None:
     # the offset is the origin error and the toy's rest height (it starts at z = 0, the plan
     # at the box's half height): exact, the toy has no estimator noise
     np.testing.assert_allclose(mission.offset_w, mission.plan.start_w - origin_error, atol=1e-12)
-    assert abs(np.mean(hold_f[len(hold_f) // 2 :]) - mission.plan.force_n) < 0.05 * mission.plan.force_n
+    assert (
+        abs(np.mean(hold_f[len(hold_f) // 2 :]) - mission.plan.force_n)
+        < 0.05 * mission.plan.force_n
+    )
 
 
 def test_guarded_approach_finds_a_surface_farther_than_planned() -> None:
