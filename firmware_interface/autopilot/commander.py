@@ -3,9 +3,15 @@
 PX4's behaviour as the offboard API sees it:
 
 - modes are PX4's (main, sub) pairs, published as ``custom_mode = (main << 16) | (sub << 24)``;
-- OFFBOARD can only be entered while a setpoint stream of more than 2 Hz is flowing (each
-  SET_ATTITUDE_TARGET / SET_POSITION_TARGET_LOCAL_NED refreshes the keep-alive);
-- losing the stream for ``COM_OF_LOSS_T`` (sim time) in OFFBOARD triggers the failsafe
+- the offboard signal is there while the last accepted setpoint (SET_ATTITUDE_TARGET /
+  SET_POSITION_TARGET_LOCAL_NED) is younger than ``COM_OF_LOSS_T`` (sim time), PX4's
+  ``commander/HealthAndArmingChecks/checks/offboardCheck.cpp``: no count and no rate, so one
+  setpoint just before DO_SET_MODE is enough (MAVSDK's set, arm, ``offboard.start()``); never a
+  setpoint is no signal;
+- armed, OFFBOARD is entered only with the signal; disarmed, any mode change is taken
+  (``UserModeIntention.cpp``: "Always allow mode change while disarmed") and arming in OFFBOARD
+  then needs the signal (``modeCheck.cpp``: "No offboard signal" is an arming check failure);
+- losing the signal in OFFBOARD, armed, triggers the failsafe
   (``COM_OBL_RC_ACT``: 0 / 5 position hold -> AUTO.LOITER, 4 land -> AUTO.LAND);
 - arming needs healthy sensors, a converged estimator and a landed vehicle (or the force code
   21196); a vehicle landed for ``COM_DISARM_LAND`` disarms itself, one armed but never flown
@@ -16,7 +22,6 @@ Everything here runs on sim time (integer microseconds from HIL_SENSOR).
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass
 
 from firmware_interface.autopilot.params import OBL_ACT_LAND, AutopilotParams
@@ -77,11 +82,6 @@ _LAND_VZ_M_S = 0.3
 _LAND_VXY_M_S = 0.5
 _LAND_TIME_US = 500_000
 _AIRBORNE_ALT_M = 0.35
-# A setpoint stream counts as flowing above 2 Hz: at least 3 setpoints in the last second and
-# the newest younger than 0.5 s (PX4 needs the stream to have started before the switch).
-_STREAM_WINDOW_US = 1_000_000
-_STREAM_MIN_COUNT = 3
-_STREAM_MAX_GAP_US = 500_000
 
 
 def mode_from_custom(main: int, sub: int) -> Mode | None:
@@ -101,7 +101,6 @@ class Commander:
         self.armed_at_us = 0
         self.landed_since_us = 0
         self._land_candidate_us: int | None = None
-        self.setpoint_times: deque[int] = deque(maxlen=64)
         self.last_setpoint_us: int | None = None
         self.failsafe = False
         self.failsafe_reason = ""
@@ -112,16 +111,15 @@ class Commander:
     # ---- commands ------------------------------------------------------------------------
 
     def on_setpoint(self, t_us: int) -> None:
-        self.setpoint_times.append(t_us)
         self.last_setpoint_us = t_us
 
-    def offboard_stream_ok(self, t_us: int) -> bool:
-        ts = [t for t in self.setpoint_times if t_us - t <= _STREAM_WINDOW_US]
-        return (
-            len(ts) >= _STREAM_MIN_COUNT
-            and self.last_setpoint_us is not None
-            and t_us - self.last_setpoint_us <= _STREAM_MAX_GAP_US
-        )
+    def offboard_signal(self, t_us: int) -> bool:
+        """PX4's ``!offboard_control_signal_lost`` (offboardCheck.cpp): ``now < timestamp +
+        COM_OF_LOSS_T`` for the last setpoint, False when none ever came. PX4 also asks for a
+        valid local position / velocity when the setpoint controls them; here the estimate is
+        valid from convergence on, which arming already requires, and stays valid."""
+        last = self.last_setpoint_us
+        return last is not None and t_us - last < self.p.offboard_loss_timeout_s * 1e6
 
     def arm(self, t_us: int, checks_ok: bool, reason: str, force: bool) -> tuple[bool, str]:
         if self.armed:
@@ -133,6 +131,8 @@ class Commander:
                 return False, "Arming denied: not landed"
             if self.mode.name in _NEED_RC:
                 return False, f"Arming denied: {self.mode.name} needs RC"
+            if self.mode is OFFBOARD and not self.offboard_signal(t_us):
+                return False, "Arming denied: no offboard signal"
         self.armed = True
         self.armed_at_us = t_us
         self.ever_airborne = not self.landed
@@ -154,8 +154,8 @@ class Commander:
             return True, "mode unchanged"
         if mode.name in _NEED_RC:
             return False, f"{mode.name} needs RC"
-        if mode is OFFBOARD and not self.offboard_stream_ok(t_us):
-            return False, "Switching to OFFBOARD denied: no setpoint stream above 2 Hz"
+        if mode is OFFBOARD and self.armed and not self.offboard_signal(t_us):
+            return False, "Switching to OFFBOARD denied: no offboard signal"
         self._enter(mode, t_us)
         return True, mode.name
 
@@ -177,15 +177,13 @@ class Commander:
     ) -> None:
         self.t_us = t_us
         p = self.p
-        # Offboard keep-alive on sim time.
-        if self.mode is OFFBOARD and self.armed:
-            last = self.last_setpoint_us
-            if last is None or t_us - last > p.offboard_loss_timeout_s * 1e6:
-                act = LAND if p.offboard_loss_action == OBL_ACT_LAND else LOITER
-                self._enter(act, t_us)
-                self.failsafe = True
-                self.failsafe_reason = "offboard setpoints lost"
-                self.events.append(f"Failsafe: offboard lost, switching to {act.name}")
+        # Offboard keep-alive on sim time: the same signal as the entry rule (PX4 uses one flag).
+        if self.mode is OFFBOARD and self.armed and not self.offboard_signal(t_us):
+            act = LAND if p.offboard_loss_action == OBL_ACT_LAND else LOITER
+            self._enter(act, t_us)
+            self.failsafe = True
+            self.failsafe_reason = "offboard setpoints lost"
+            self.events.append(f"Failsafe: offboard lost, switching to {act.name}")
         self._land_detector(t_us, alt_above_home_m, vel_ned, thrust_u, hover_u)
         if self.armed and self.landed:
             limit = (

@@ -1,8 +1,8 @@
 """MAVSDK (PyPI ``mavsdk`` 4.x, the native binding) flies udt-autopilot + udt-sim (issue 4).
 
 Real processes on 127.0.0.1: the plant paced at real time (MAVSDK streams its setpoints at
-20 Hz of wall clock, so sim time must run at wall speed for PX4's 2 Hz / COM_OF_LOSS_T rules to
-mean what they mean on a vehicle), the autopilot connected to it, MAVSDK on the offboard port.
+20 Hz of wall clock, so sim time must run at wall speed for PX4's COM_OF_LOSS_T rule to mean
+what it means on a vehicle), the autopilot connected to it, MAVSDK on the offboard port.
 Truth comes from the plant's record file (plant/truth/quat_w_b), never from the autopilot.
 """
 
@@ -36,6 +36,7 @@ pytestmark = pytest.mark.integration
 # Wall-clock budget for one expected event on a loaded 2-core machine; the test waits on the
 # event itself, a fast machine never waits this long.
 WAIT_S = 20.0
+HOVER_U = 0.76 * 9.80665 / (4 * 8.54858e-6 * 838.0**2)  # m_t g / T_max of case 3
 
 
 def free_udp_port() -> int:
@@ -94,6 +95,35 @@ def stack(tmp_path: Path) -> Iterator[tuple[Path, int]]:
                 p.kill()
 
 
+def test_mavsdk_usual_order_offboard_first_try(stack: tuple[Path, int]) -> None:
+    """MAVSDK's usual order, as its examples do it: set_attitude once, arm, offboard.start().
+    Real PX4 accepts it the first time (tests/system/test_real_px4_offboard.py): its OFFBOARD
+    rule is only that the last setpoint is younger than COM_OF_LOSS_T (offboardCheck.cpp), and
+    MAVSDK's set_attitude sends one at once and then keeps sending at 20 Hz."""
+    _tmp, port = stack
+    m = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
+    try:
+        m.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = m.first_autopilot(WAIT_S)
+        assert system is not None, "MAVSDK found no autopilot (HEARTBEAT autopilot 12, compid 1)"
+        action, offboard, tel = Action(system), Offboard(system), Telemetry(system)
+        wait_until(lambda: tel.health().is_armable, "health: armable (SYS_STATUS / GPS_RAW_INT)")
+        offboard.set_attitude(Attitude(0.0, 0.0, 0.0, HOVER_U * 1.12))
+        action.arm()
+        try:
+            offboard.start()  # the first try, no retry: an OffboardError fails the test
+        except OffboardError as exc:
+            pytest.fail(f"offboard.start() refused after set_attitude + arm: {exc}")
+        wait_until(lambda: tel.flight_mode() == FlightMode.OFFBOARD, "OFFBOARD in HEARTBEAT")
+        assert tel.armed()
+        # and it flies the setpoint (12 % above hover: it climbs)
+        wait_until(lambda: tel.position().relative_altitude_m > 0.5, "climb to 0.5 m")
+        offboard.stop()  # MAVSDK switches to HOLD
+        wait_until(lambda: tel.flight_mode() == FlightMode.HOLD, "HOLD after offboard stop")
+    finally:
+        m.destroy()
+
+
 def truth_ned_frd(tmp: Path) -> list[tuple[int, np.ndarray]]:
     out = []
     for r in read_records(tmp / "plant.jsonl"):
@@ -127,18 +157,11 @@ def test_mavsdk_offboard_attitude_flight(stack: tuple[Path, int]) -> None:
         assert param.get_param_float("MPC_LAND_SPEED") == pytest.approx(1.5)
         action.arm()
         wait_until(tel.armed, "armed in HEARTBEAT base_mode")
-        hover = 0.76 * 9.80665 / (4 * 8.54858e-6 * 838.0**2)  # m_t g / T_max of case 3
+        hover = HOVER_U
         offboard.set_attitude(Attitude(0.0, 0.0, 0.0, hover * 1.12))
-        # PX4 needs the stream flowing above 2 Hz before the switch: start() is refused until
-        # then, so retry on the refusal (the event), with a deadline.
-        deadline = time.monotonic() + WAIT_S
-        while True:
-            try:
-                offboard.start()
-                break
-            except OffboardError:
-                assert time.monotonic() < deadline, "OFFBOARD never accepted"
-                time.sleep(0.1)
+        # set_attitude sent one setpoint at once: PX4's rule (the last one younger than
+        # COM_OF_LOSS_T, offboardCheck.cpp) is met, start() is accepted on the first try.
+        offboard.start()
         wait_until(lambda: tel.flight_mode() == FlightMode.OFFBOARD, "OFFBOARD in HEARTBEAT")
         wait_until(lambda: tel.position().relative_altitude_m > 1.5, "climb to 1.5 m")
         roll_sp = 5.0

@@ -2,20 +2,23 @@
 section 2); skipped unless ``PX4_SITL_BIN`` points at the ``px4`` binary of a
 ``px4_sitl_default`` build.
 
-The same MAVSDK sequence as tests/integration/test_autopilot_mavsdk.py, against PX4 (none_iris,
+The MAVSDK sequence of tests/integration/test_autopilot_mavsdk.py, against PX4 (none_iris,
 airframe 10016) flying udt-sim: it is the reference the simulated autopilot is held to
-(HEARTBEAT identity, OFFBOARD refused without a stream and accepted with one, OFFBOARD and
-HOLD in custom_mode, arming, the attitude setpoint flown).
+(HEARTBEAT identity, MAVSDK's usual order set_attitude -> arm -> ``offboard.start()``
+accepted on the first try, OFFBOARD and HOLD in custom_mode, arming, the attitude setpoint
+flown, landing and auto-disarm).
+
+PX4 is started through ``udt_sitl.sitl.Px4Sitl`` (its own bin folder with the ``px4-NAME``
+links, ``px4-rc.params``, a working folder in the test's tmp folder) on an instance taken with
+``claim_instance``, so this runs side by side with other runs.
 """
 
 from __future__ import annotations
 
 import os
 import re
-import selectors
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -24,8 +27,7 @@ import pytest
 
 pytestmark = pytest.mark.system
 
-PX4 = os.environ.get("PX4_SITL_BIN")
-if not PX4:
+if not os.environ.get("PX4_SITL_BIN"):
     pytest.skip("PX4_SITL_BIN not set (path to a PX4 SITL px4 binary)", allow_module_level=True)
 
 mavsdk = pytest.importorskip("mavsdk")
@@ -35,10 +37,14 @@ from mavsdk.plugins.offboard import Attitude, Offboard  # noqa: E402
 from mavsdk.plugins.offboard.offboard import OffboardError  # noqa: E402
 from mavsdk.plugins.telemetry import FlightMode, Telemetry  # noqa: E402
 
-from udt_sitl.launcher import PX4_SITL_PARAMS  # noqa: E402
+from udt_sitl.sitl import Px4Sitl, claim_instance, sitl_binary  # noqa: E402
 
-# Real PX4 boots and gets its EKF ready in seconds to tens of seconds.
+# Real PX4 boots and gets its EKF ready in 15-20 s on an idle machine; a loaded 2-CPU one
+# running other tests takes longer. Each wait is on its event; this only bounds it.
 BOOT_S = 120.0
+# Case 3's hover thrust m_t g / T_max: px4-rc.params sets THR_MDL_FAC 1, so PX4's normalized
+# thrust u gives T = u T_max on the plant's rotors (docs/INTERFACES.md).
+HOVER_U = 0.76 * 9.80665 / (4 * 8.54858e-6 * 838.0**2)
 LISTEN = re.compile(r"udt-sim: listening on tcp:([\d.]+):(\d+) \(px4\)")
 
 
@@ -49,75 +55,79 @@ def wait_until(cond: Callable[[], bool], what: str, timeout_s: float = BOOT_S) -
         time.sleep(0.05)  # condition polling interval, not a synchronisation
 
 
-@pytest.fixture
-def px4_stack() -> Iterator[None]:
-    argv = [sys.executable, "-c", "import sys; from sim.cli import main; sys.exit(main())"]
-    argv += ["--autopilot", "px4", "--port", "4560", "--case", "3", "--speed", "1"]
-    argv += ["--duration", "300"]
-    plant = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    assert plant.stdout is not None
-    sel = selectors.DefaultSelector()
-    sel.register(plant.stdout, selectors.EVENT_READ)
-    deadline = time.monotonic() + 30.0
-    while time.monotonic() < deadline and sel.select(deadline - time.monotonic()):
-        if LISTEN.search(plant.stdout.readline()):
-            break
-    binary = Path(PX4)  # type: ignore[arg-type]
-    tmp = tempfile.TemporaryDirectory(prefix="udt-px4-")
-    env = dict(os.environ)
-    env.update(
-        {
-            "PX4_SYS_AUTOSTART": "10016",
-            "PX4_SIM_MODEL": "none_iris",
-            "PX4_SIM_HOSTNAME": "127.0.0.1",
-            # the plant's rotor law, as the launcher sets it (udt_sitl.launcher.PX4_SITL_PARAMS)
-            **{f"PX4_PARAM_{k}": v for k, v in PX4_SITL_PARAMS.items()},
-        }
-    )
-    px4 = subprocess.Popen(
-        [str(binary), "-d", "-i", "0", "-w", tmp.name, str(binary.parent.parent / "etc")],
-        cwd=tmp.name,
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    try:
-        yield
-    finally:
-        for p in (px4, plant):
+def _stop(procs: list[subprocess.Popen[bytes]]) -> None:
+    for p in procs:
+        if p.poll() is None:
             p.terminate()
-        for p in (px4, plant):
-            try:
-                p.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                p.kill()
-        tmp.cleanup()
+    for p in procs:
+        try:
+            p.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(timeout=15)
 
 
-def test_px4_offboard_reference(px4_stack: None) -> None:
+@pytest.fixture
+def px4_stack(tmp_path: Path) -> Iterator[Px4Sitl]:
+    """udt-sim (case 3, real time) on the claimed instance's simulator port, then PX4."""
+    claim = claim_instance("px4")
+    procs: list[subprocess.Popen[bytes]] = []
+    try:
+        sitl = Px4Sitl(sitl_binary("PX4_SITL_BIN"), tmp_path / "px4", claim.instance)
+        plant_log = tmp_path / "plant.log"
+        argv = [sys.executable, "-c", "import sys; from sim.cli import main; sys.exit(main())"]
+        argv += ["--autopilot", "px4", "--port", str(sitl.sim_port), "--case", "3"]
+        argv += ["--speed", "1", "--duration", "300"]
+        # stdout to a file: nobody reads a pipe during the flight, and a full pipe would stall
+        # the plant
+        with plant_log.open("wb") as out:
+            procs.append(subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT))
+        wait_until(
+            lambda: bool(LISTEN.search(plant_log.read_text())) or procs[0].poll() is not None,
+            "udt-sim listening",
+            30.0,
+        )
+        assert procs[0].poll() is None, plant_log.read_text()[-2000:]
+        sitl.prepare()
+        with (tmp_path / "px4.log").open("wb") as out:
+            procs.append(
+                subprocess.Popen(
+                    sitl.argv(),
+                    cwd=sitl.work,
+                    env=sitl.env(dict(os.environ)),
+                    stdout=out,
+                    stderr=subprocess.STDOUT,
+                )
+            )
+        yield sitl
+    finally:
+        _stop(procs[::-1])  # PX4, then the plant
+        claim.release()
+
+
+def test_px4_offboard_reference(px4_stack: Px4Sitl) -> None:
     m = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
     try:
-        m.add_any_connection("udpin://0.0.0.0:14540")
+        m.add_any_connection(f"udpin://0.0.0.0:{px4_stack.offboard_port}")
         system = m.first_autopilot(BOOT_S)
         assert system is not None
         action, offboard, tel = Action(system), Offboard(system), Telemetry(system)
         wait_until(lambda: tel.health().is_armable, "PX4 armable")
+        # MAVSDK's usual order: set_attitude (one setpoint at once, then 20 Hz), arm, start().
+        # PX4 takes it the first time: its rule is the last setpoint younger than COM_OF_LOSS_T
+        # (commander/HealthAndArmingChecks/checks/offboardCheck.cpp), no count, no rate.
+        offboard.set_attitude(Attitude(0.0, 0.0, 0.0, HOVER_U * 1.25))
         action.arm()
-        wait_until(tel.armed, "armed")
-        offboard.set_attitude(Attitude(0.0, 0.0, 0.0, 0.6))
-        deadline = time.monotonic() + 30.0
-        while True:
-            try:
-                offboard.start()
-                break
-            except OffboardError:
-                assert time.monotonic() < deadline, "PX4 never accepted OFFBOARD"
-                time.sleep(0.1)
+        try:
+            offboard.start()  # the first try, no retry
+        except OffboardError as exc:
+            pytest.fail(f"PX4 refused offboard.start() after set_attitude + arm: {exc}")
         wait_until(lambda: tel.flight_mode() == FlightMode.OFFBOARD, "OFFBOARD", 10.0)
+        wait_until(tel.armed, "armed", 10.0)
         wait_until(lambda: tel.position().relative_altitude_m > 1.0, "climb", 30.0)
-        offboard.set_attitude(Attitude(5.0, 0.0, 0.0, 0.5))
+        offboard.set_attitude(Attitude(5.0, 0.0, 0.0, HOVER_U))
         t0 = time.monotonic()
-        wait_until(lambda: time.monotonic() - t0 > 2.0, "hold")
+        wait_until(lambda: time.monotonic() - t0 > 2.0, "hold")  # the hold window
         e = tel.attitude_euler()
         assert abs(e.roll_deg - 5.0) < 3.0  # PX4's own estimate; its loop tracks a few deg
         offboard.stop()

@@ -72,7 +72,7 @@ def test_arming_checks_then_offboard_climb_holds_attitude(rig: Rig) -> None:
     assert ap.arming_checks() == (True, "ok")
     assert ap.cmd_arm(False)[0]
     hover = ap.pos_ctl.hover_u
-    # No setpoint stream yet: OFFBOARD refused.
+    # Armed and no setpoint yet: no offboard signal, OFFBOARD refused (offboardCheck.cpp).
     assert not ap.cmd_set_mode(cmdr.OFFBOARD)[0]
     climb = att_sp(5.0, hover * 1.2)
     rig.run(0.5, climb)

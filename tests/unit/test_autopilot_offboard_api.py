@@ -2,7 +2,8 @@
 
 PROTOCOLS.md section 2: HEARTBEAT content, a COMMAND_ACK for every COMMAND_LONG (UNSUPPORTED
 for the rest), SET_MESSAGE_INTERVAL, REQUEST_MESSAGE, PING / TIMESYNC answers, PARAM protocol,
-HIGHRES_IMU last among a tick's messages, sim-time stamps.
+HIGHRES_IMU last among a tick's messages, sim-time stamps; the OFFBOARD entry rule as PX4's
+code has it (one setpoint younger than COM_OF_LOSS_T), with the commander on its own.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mav
 
 from firmware_interface.autopilot import commander as cmdr
+from firmware_interface.autopilot import params as prm
 from firmware_interface.autopilot.app import Autopilot
 from firmware_interface.autopilot.synthetic import SyntheticPlant
 from firmware_interface.dialects import int32_as_param_float, param_float_as_int32
@@ -181,16 +183,24 @@ def test_ping_timesync_and_params(bench: Bench) -> None:
 
 
 def test_arm_offboard_refused_then_accepted(bench: Bench) -> None:
+    """PX4's OFFBOARD rule (commander/HealthAndArmingChecks/checks/offboardCheck.cpp): the last
+    setpoint younger than COM_OF_LOSS_T, nothing about a count or a rate; armed, a mode that
+    cannot run is refused (UserModeIntention.cpp, canRun)."""
     bench.step(800)  # 3.2 s: calibration and alignment done
     bench.send(cmd(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0))
     assert bench.wait_for(ack_of(mav.MAV_CMD_COMPONENT_ARM_DISARM)).result == 0
     bench.send(cmd(mav.MAV_CMD_DO_SET_MODE, 1, 6, 0))
-    # No setpoints streamed yet: denied (PROTOCOLS.md: stream > 2 Hz before the switch).
+    # No setpoint ever: no offboard signal, denied.
     assert bench.wait_for(ack_of(mav.MAV_CMD_DO_SET_MODE)).result == 2
     sp = mav.MAVLink_set_attitude_target_message(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.2)
-    for _ in range(5):
-        bench.send(sp)
-        bench.step(10)
+    # One setpoint older than COM_OF_LOSS_T (0.5 s; 150 ticks = 0.6 s): still no signal.
+    bench.send(sp)
+    bench.step(150)
+    bench.send(cmd(mav.MAV_CMD_DO_SET_MODE, 1, 6, 0))
+    assert bench.wait_for(ack_of(mav.MAV_CMD_DO_SET_MODE)).result == 2
+    # One fresh setpoint, then the switch: MAVSDK's set_attitude + start() (accepted on PX4).
+    bench.send(sp)
+    bench.step(2)
     bench.send(cmd(mav.MAV_CMD_DO_SET_MODE, 1, 6, 0))
     assert bench.wait_for(ack_of(mav.MAV_CMD_DO_SET_MODE)).result == 0
     hbs: list[Any] = []
@@ -199,6 +209,38 @@ def test_arm_offboard_refused_then_accepted(bench: Bench) -> None:
         bench.step(10)
         hbs += [m for m in bench.got if m.get_type() == "HEARTBEAT"]
     assert hbs and hbs[-1].custom_mode == 6 << 16 and hbs[-1].base_mode & 128
+
+
+def test_offboard_signal_is_the_last_setpoint_younger_than_com_of_loss_t() -> None:
+    """offboardCheck.cpp: ``now < offboard_control_mode.timestamp + COM_OF_LOSS_T``, on sim
+    time; the same signal ends OFFBOARD through the failsafe when it goes."""
+    c = cmdr.Commander(prm.AutopilotParams())
+    loss_us = round(c.p.offboard_loss_timeout_s * 1e6)
+    assert not c.offboard_signal(10_000_000)  # never a setpoint
+    c.on_setpoint(10_000_000)
+    assert c.offboard_signal(10_000_000)
+    assert c.offboard_signal(10_000_000 + loss_us - 1)
+    assert not c.offboard_signal(10_000_000 + loss_us)  # strict: at COM_OF_LOSS_T it is lost
+    c.armed = True
+    c.landed = False
+    assert c.set_mode(cmdr.OFFBOARD, 10_000_004)[0]
+    c.update(10_000_000 + loss_us - 1, 2.0, [0.0, 0.0, 0.0], 0.5, 0.5)
+    assert c.mode is cmdr.OFFBOARD
+    c.update(10_000_000 + loss_us, 2.0, [0.0, 0.0, 0.0], 0.5, 0.5)
+    assert c.mode is not cmdr.OFFBOARD and c.failsafe
+
+
+def test_offboard_while_disarmed_is_taken_and_arming_needs_the_signal() -> None:
+    """UserModeIntention.cpp: "Always allow mode change while disarmed"; then modeCheck.cpp
+    reports "No offboard signal" as an arming check failure while OFFBOARD is selected."""
+    c = cmdr.Commander(prm.AutopilotParams())
+    ok, _ = c.set_mode(cmdr.OFFBOARD, 5_000_000)
+    assert ok and c.mode is cmdr.OFFBOARD and not c.armed
+    ok, why = c.arm(5_000_000, True, "ok", False)
+    assert not ok and "offboard signal" in why
+    c.on_setpoint(5_100_000)
+    assert c.arm(5_200_000, True, "ok", False)[0]
+    assert c.mode is cmdr.OFFBOARD
 
 
 def test_command_int_and_set_actuator(bench: Bench) -> None:
