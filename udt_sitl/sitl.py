@@ -37,11 +37,11 @@ from typing import IO
 from firmware_interface.scenario import VehicleConfig
 
 __all__ = [
-    "ARDUPILOT_SITL_PARAMS",
     "PX4_SITL_PARAMS",
     "ArduPilotSitl",
     "Px4Sitl",
     "SitlError",
+    "ardupilot_sitl_params",
     "claim_instance",
     "px4_bin_links",
     "px4_rc_params",
@@ -111,9 +111,6 @@ def ardupilot_sitl_params(servo: int) -> dict[str, float]:
         "MOT_PWM_MAX": 2000,
         "MOT_BAT_VOLT_MAX": 0,
     }
-
-
-ARDUPILOT_SITL_PARAMS = ardupilot_sitl_params
 
 
 def _num(v: float) -> str:

@@ -24,6 +24,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
+from sitl_process import start_firmware
 
 pytestmark = pytest.mark.system
 
@@ -88,17 +89,7 @@ def px4_stack(tmp_path: Path) -> Iterator[Px4Sitl]:
             30.0,
         )
         assert procs[0].poll() is None, plant_log.read_text()[-2000:]
-        sitl.prepare()
-        with (tmp_path / "px4.log").open("wb") as out:
-            procs.append(
-                subprocess.Popen(
-                    sitl.argv(),
-                    cwd=sitl.work,
-                    env=sitl.env(dict(os.environ)),
-                    stdout=out,
-                    stderr=subprocess.STDOUT,
-                )
-            )
+        procs.append(start_firmware(sitl, tmp_path / "px4.log"))
         yield sitl
     finally:
         _stop(procs[::-1])  # PX4, then the plant

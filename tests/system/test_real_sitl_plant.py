@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 import pytest
+from sitl_process import start_firmware
 
 from firmware_interface.scenario import load_case
 from udt_sitl.sitl import ArduPilotSitl, Px4Sitl, ardupilot_sitl_params, claim_instance, sitl_binary
@@ -122,17 +123,7 @@ def test_px4_sitl_drives_the_plant_in_lockstep(tmp_path: Path) -> None:
         sitl = Px4Sitl(sitl_binary("PX4_SITL_BIN"), tmp_path / "px4", claim.instance)
         plant, lines = _plant("px4", sitl.sim_port, 20.0)  # PX4 instance N connects to 4560 + N
         procs.append(plant)
-        sitl.prepare()
-        with (tmp_path / "px4.log").open("wb") as out:
-            procs.append(
-                subprocess.Popen(
-                    sitl.argv(),
-                    cwd=sitl.work,
-                    env=sitl.env(dict(os.environ)),
-                    stdout=out,
-                    stderr=subprocess.STDOUT,
-                )
-            )
+        procs.append(start_firmware(sitl, tmp_path / "px4.log"))
         times = _status_times(lines, BOOT_S)
         assert plant.wait(timeout=BOOT_S) == 0
         assert times and times[-1] >= 19.0  # the whole duration ran
@@ -160,11 +151,7 @@ def test_ardupilot_sitl_drives_the_plant(tmp_path: Path) -> None:
         )
         plant, lines = _plant("ardupilot", sitl.json_port, 10.0)
         procs.append(plant)
-        sitl.prepare()
-        with (tmp_path / "ardupilot.log").open("wb") as out:
-            procs.append(
-                subprocess.Popen(sitl.argv(), cwd=sitl.work, stdout=out, stderr=subprocess.STDOUT)
-            )
+        procs.append(start_firmware(sitl, tmp_path / "ardupilot.log"))
         # ArduPilot sends no servo packets until a MAVLink client is on its first port
         deadline = time.monotonic() + BOOT_S
         while client is None:
