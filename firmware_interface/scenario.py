@@ -600,6 +600,14 @@ class MissionConfig:
         "abort before the approach when the hover calibration finds a larger force in free air "
         "(a thrust map or mass that disagrees with the hover)",
     )
+    joint_rate_dps: float = _p(
+        30.0,
+        "deg/s",
+        1.0,
+        360.0,
+        "SET_JOINT ramps the joint command at this rate: a step swings the arm at the servo's "
+        "limit, and the reaction and the CoG shift throw the vehicle sideways",
+    )
     setpoint_lead_s: float = _p(
         1.0, "s", 0.5, 10.0, "setpoints stream this long before the mode switch"
     )

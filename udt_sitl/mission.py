@@ -93,6 +93,7 @@ JOINT_TOL_RAD = math.radians(2.0)
 JOINT_SETTLE_US = 1_000_000  # let the vehicle settle after the joint moved, before calibrating
 JOINT_NO_FEEDBACK_US = 4_000_000  # without ARM_JOINT telemetry, assume the joint got there
 RETRY_US = 1_000_000  # re-send a mode / arm / disarm / joint request this often
+JOINT_STEP_US = 100_000  # while SET_JOINT ramps the joint, a new command this often
 POS_TOL_M = 0.08
 VEL_TOL_M_S = 0.15
 #: A segment's end counts as reached within POS_TOL_M, or within POS_TOL_LOOSE_M once the
@@ -379,6 +380,7 @@ class Mission:
         self._calib_requested = False
         self._t_calib = 0
         self._joint_cmd = 0.0
+        self._t_joint_step = 0
         self._landed_since: int | None = None
         self.contact_t_us: int | None = None
         #: W - (the autopilot's local frame), fixed at arming (None before)
@@ -684,16 +686,15 @@ class Mission:
         if ph is Phase.TAKEOFF:
             if settled:
                 self._go(t, Phase.SET_JOINT, f"at take-off height {self.m.takeoff_alt_m:g} m")
-                self._joint_cmd = self.plan.alpha_rad
-                req.append((Request.JOINT, self._joint_cmd))
-                self._t_retry = t
+                self._t_joint_step = t
             elif self._elapsed(t) > TAKEOFF_TIMEOUT_US:
                 self._abort(
                     tel,
                     f"take-off height {self.m.takeoff_alt_m:g} m not held within {TAKEOFF_TIMEOUT_US // 10**6} s: {seen}",
                 )
         elif ph is Phase.SET_JOINT:
-            if self._elapsed(t) > SET_JOINT_TIMEOUT_US:
+            ramp_us = abs(self.plan.alpha_rad) / math.radians(self.m.joint_rate_dps) * 1e6
+            if self._elapsed(t) > SET_JOINT_TIMEOUT_US + ramp_us:
                 j = (
                     "no joint feedback"
                     if tel.joint_rad is None
@@ -702,7 +703,7 @@ class Mission:
                 c = "calibrated" if tel.calibrated else "observer not calibrated"
                 self._abort(
                     tel,
-                    f"joint at {math.degrees(self.plan.alpha_rad):.1f} deg and calibration not done within {SET_JOINT_TIMEOUT_US // 10**6} s: {j}, {c}",
+                    f"joint at {math.degrees(self.plan.alpha_rad):.1f} deg and calibration not done within {(SET_JOINT_TIMEOUT_US + ramp_us) * 1e-6:.1f} s: {j}, {c}",
                 )
             else:
                 self._set_joint(tel, req)
@@ -771,10 +772,23 @@ class Mission:
 
     def _set_joint(self, tel: Telemetry, req: list[tuple[Request, float]]) -> None:
         t = tel.t_us
+        target = self.plan.alpha_rad
+        if self._joint_cmd != target:
+            # the command ramps at mission.joint_rate_dps, one step each JOINT_STEP_US
+            if t - self._t_joint_step >= JOINT_STEP_US:
+                step = math.radians(self.m.joint_rate_dps) * JOINT_STEP_US * 1e-6
+                d = target - self._joint_cmd
+                self._joint_cmd = (
+                    target if abs(d) <= step else self._joint_cmd + math.copysign(step, d)
+                )
+                self._t_joint_step = t
+                self._t_retry = t
+                req.append((Request.JOINT, self._joint_cmd))
+            return
         if tel.joint_rad is not None:
-            reached = abs(tel.joint_rad - self.plan.alpha_rad) < JOINT_TOL_RAD
+            reached = abs(tel.joint_rad - target) < JOINT_TOL_RAD
         else:
-            reached = self._elapsed(t) > JOINT_NO_FEEDBACK_US
+            reached = t - self._t_joint_step > JOINT_NO_FEEDBACK_US
         if not reached:
             self._t_joint_ok = None
             if self._retry(t):

@@ -62,9 +62,17 @@ class SitlError(RuntimeError):
 #: companion's mapping (docs/INTERFACES.md). MC_RR_INT_LIM / MC_PR_INT_LIM 1: pinned at the
 #: tool tip the vehicle needs a steady roll torque (the contact force's lever about the CoG)
 #: beyond the default 0.3 of normalized torque, where the rate integrator saturated and PX4
-#: held the roll 2.6 deg short of phi_d. On a real vehicle these belong to its motors and
-#: its tuning: the companion does not set them.
-PX4_SITL_PARAMS: dict[str, float] = {"THR_MDL_FAC": 1.0, "MC_RR_INT_LIM": 1.0, "MC_PR_INT_LIM": 1.0}
+#: held the roll 2.6 deg short of phi_d. MC_ROLLRATE_P 0.25 (none_iris 0.15): pinned at the
+#: tip the vehicle turns about it, with many times its own roll inertia, and the Iris gain
+#: left that roll mode lightly damped (docs/REAL_FIRMWARE.md); free air stays stable past
+#: 0.6. On a real vehicle these belong to its motors and its tuning: the companion does not
+#: set them.
+PX4_SITL_PARAMS: dict[str, float] = {
+    "THR_MDL_FAC": 1.0,
+    "MC_RR_INT_LIM": 1.0,
+    "MC_PR_INT_LIM": 1.0,
+    "MC_ROLLRATE_P": 0.25,
+}
 
 
 def px4_sitl_params(vehicle: VehicleConfig) -> dict[str, float]:
@@ -92,8 +100,10 @@ def ardupilot_sitl_params(servo: int) -> dict[str, float]:
     ArduPilot sends PWM = MOT_PWM_MIN + (MAX - MIN) (SPIN_MIN + (SPIN_MAX - SPIN_MIN)
     sqrt-curve(thrust)); with MOT_THST_EXPO 1, SPIN_MIN 0, SPIN_MAX 1 and 1000..2000 us the
     plant's command c = (PWM - 1000) / 1000 is sqrt(thrust), so T = u T_max as for PX4 (the
-    plant's thrust is k_f (c omega_max)^2). MOT_BAT_VOLT_MAX 0: no voltage scaling. On a real
-    vehicle these belong to its motors."""
+    plant's thrust is k_f (c omega_max)^2). MOT_BAT_VOLT_MAX 0: no voltage scaling.
+    ATC_RAT_RLL_P 0.35 (default 0.135): in contact the vehicle turns about the tool tip, and
+    the default left that roll mode lightly damped (docs/REAL_FIRMWARE.md); free air stays
+    stable past 0.7. On a real vehicle these belong to its motors and its tuning."""
     return {
         "FRAME_CLASS": 1,
         "FRAME_TYPE": 1,
@@ -110,6 +120,7 @@ def ardupilot_sitl_params(servo: int) -> dict[str, float]:
         "MOT_PWM_MIN": 1000,
         "MOT_PWM_MAX": 2000,
         "MOT_BAT_VOLT_MAX": 0,
+        "ATC_RAT_RLL_P": 0.35,
     }
 
 

@@ -2,7 +2,7 @@
 
 Skipped unless ``PX4_SITL_BIN`` (the ``px4`` binary of a ``px4_sitl_default`` build) or
 ``ARDUPILOT_SITL_BIN`` (an ``arducopter`` SITL binary) is set; CI sets both when the shared
-builds are there. Each of the paper's six cases must end DONE within the real-firmware bounds
+builds are there. Each of the paper's six cases, and two other poses, must end DONE within the real-firmware bounds
 (udt_sitl.summary.BOUNDS: force and thrust within 3 % of the model's, settle within 5 s, no
 lost contact, slide under 2 cm), with the SITL parameters the launcher set read back by the
 companion before it armed, and the firmware's own log kept in the run folder.
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from firmware_interface.scenario import load_case
+from firmware_interface.scenario import Scenario, load_case
 from udt_sitl import sitl
 from udt_sitl.launcher import apply_overrides, run
 from udt_sitl.summary import bound_failures
@@ -48,37 +48,59 @@ def _check(res_dir: Path, sm: dict, autopilot: str, expected: dict[str, float]) 
     assert logs and all(p.stat().st_size > 0 for p in logs)
 
 
-@PX4
-@pytest.mark.parametrize("case", [1, 2, 3, 4, 5, 6])
-def test_paper_case_with_real_px4(case: int, tmp_path: Path) -> None:
-    s = apply_overrides(load_case(case), duration_s=DURATION_S)
-    res = run(s, tmp_path / "px4run", autopilot="px4", record=False, wall_timeout_s=600.0)
-    _check(res.out_dir, res.summary, "px4", sitl.px4_sitl_params(s.vehicle))
-
-
-#: Open (issue 12): on the vertical wall (beta -90) ArduPilot's force settles in 19-24 s, not
-#: 5 s (force and thrust within bounds); strict, so a fix shows as an unexpected pass.
-SLOW_SETTLE = pytest.mark.xfail(
-    strict=True, reason="ArduPilot on beta -90: settle 19-24 s against the 5 s bound (issue 12)"
-)
-
-
-@ARDUPILOT
-@pytest.mark.parametrize(
-    "case", [1, 2, 3, 4, pytest.param(5, marks=SLOW_SETTLE), pytest.param(6, marks=SLOW_SETTLE)]
-)
-def test_paper_case_with_real_ardupilot(case: int, tmp_path: Path) -> None:
-    s = apply_overrides(load_case(case), duration_s=DURATION_S)
+def _fly_and_check(s: Scenario, autopilot: str, tmp_path: Path) -> None:
+    """One whole run on real firmware (PX4 in full lockstep, ArduPilot paced), held to the bounds."""
+    paced = autopilot == "ardupilot"
     res = run(
         s,
-        tmp_path / "aprun",
-        autopilot="ardupilot",
-        realtime=True,
-        speed=ARDUPILOT_SPEED,
+        tmp_path / f"{autopilot}run",
+        autopilot=autopilot,
+        realtime=paced,
+        speed=ARDUPILOT_SPEED if paced else 1.0,
         record=False,
         wall_timeout_s=600.0,
     )
-    _check(res.out_dir, res.summary, "ardupilot", sitl.ardupilot_sitl_params(s.arm.ardupilot_servo))
+    expected = (
+        sitl.px4_sitl_params(s.vehicle)
+        if autopilot == "px4"
+        else sitl.ardupilot_sitl_params(s.arm.ardupilot_servo)
+    )
+    _check(res.out_dir, res.summary, autopilot, expected)
+
+
+@PX4
+@pytest.mark.parametrize("case", [1, 2, 3, 4, 5, 6])
+def test_paper_case_with_real_px4(case: int, tmp_path: Path) -> None:
+    _fly_and_check(apply_overrides(load_case(case), duration_s=DURATION_S), "px4", tmp_path)
+
+
+@ARDUPILOT
+@pytest.mark.parametrize("case", [1, 2, 3, 4, 5, 6])
+def test_paper_case_with_real_ardupilot(case: int, tmp_path: Path) -> None:
+    _fly_and_check(apply_overrides(load_case(case), duration_s=DURATION_S), "ardupilot", tmp_path)
+
+
+#: Two of the README's other poses, one on each side of the vertical: the bounds are not fitted
+#: to Table I (the surface leaning either way, a larger roll than any case).
+OTHER_POSES = [(45.0, 12.0), (-75.0, -20.0)]
+
+
+def _pose(beta_deg: float, roll_deg: float) -> Scenario:
+    return apply_overrides(
+        load_case(3), beta_deg=beta_deg, roll_deg=roll_deg, duration_s=DURATION_S
+    )
+
+
+@PX4
+@pytest.mark.parametrize(("beta_deg", "roll_deg"), OTHER_POSES)
+def test_other_pose_with_real_px4(beta_deg: float, roll_deg: float, tmp_path: Path) -> None:
+    _fly_and_check(_pose(beta_deg, roll_deg), "px4", tmp_path)
+
+
+@ARDUPILOT
+@pytest.mark.parametrize(("beta_deg", "roll_deg"), OTHER_POSES)
+def test_other_pose_with_real_ardupilot(beta_deg: float, roll_deg: float, tmp_path: Path) -> None:
+    _fly_and_check(_pose(beta_deg, roll_deg), "ardupilot", tmp_path)
 
 
 @PX4

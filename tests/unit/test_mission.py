@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from firmware_interface.frames import quat_ned_frd_to_w_b, quat_to_rot
-from firmware_interface.scenario import Scenario, load_case
+from firmware_interface.scenario import Scenario, ScenarioError, load_case
 from udt_sitl import model
 from udt_sitl.mission import Mission, MissionPlanError, Phase, Request, Telemetry, plan_mission
 from udt_sitl.observer import rot_x
@@ -427,3 +427,33 @@ def test_takeoff_that_never_gets_there_times_out() -> None:
     assert mission.phase is Phase.ABORTED
     assert "take-off height 1 m not held within 30 s" in mission.abort_reason
     assert "m from it at" in mission.abort_reason
+
+
+def test_set_joint_ramps_the_command_at_the_mission_rate() -> None:
+    # A step swung the arm at the servo's 180 deg/s: its reaction and CoG shift threw the
+    # vehicle 0.4 m toward the wall on ArduPilot and the tip touched it before the approach.
+    rate_dps = 25.0
+    s = load_case(5).override({**FRICTIONLESS, "mission.joint_rate_dps": rate_dps})
+    cmds: list[tuple[int, float]] = []
+
+    def watch(world: ToyWorld, tel: Telemetry, mission: Mission) -> None:
+        if mission.phase is Phase.SET_JOINT and (not cmds or cmds[-1][1] != mission.joint_cmd_rad):
+            cmds.append((tel.t_us, mission.joint_cmd_rad))
+
+    mission, _, _, _ = fly(s, hook=watch)
+    assert mission.phase is Phase.DONE, mission.abort_reason
+    alpha = plan_mission(s).alpha_rad
+    assert cmds[-1][1] == alpha
+    t = np.array([c[0] for c in cmds[1:]], dtype=np.float64) * 1e-6
+    a = np.array([c[1] for c in cmds[1:]])
+    # each step is at most rate x (its interval), the whole ramp takes |alpha| / rate
+    steps = np.abs(np.diff(a)) / np.diff(t)
+    assert np.all(steps <= math.radians(rate_dps) * (1 + 1e-9)), np.degrees(steps.max())
+    span = t[-1] - cmds[0][0] * 1e-6
+    # the hook sees each command one control period (20 ms) after it was made
+    assert span == pytest.approx(abs(alpha) / math.radians(rate_dps), abs=0.15)
+
+
+def test_a_bad_joint_rate_is_named_with_its_range() -> None:
+    with pytest.raises(ScenarioError, match=r"mission\.joint_rate_dps.*1.*360"):
+        load_case(5).override({"mission.joint_rate_dps": 0.0})
