@@ -311,7 +311,20 @@ class SensorsConfig:
     mag_rate_hz: float = _p(100.0, "Hz", 1.0, 1000.0, "magnetometer rate")
     baro_rate_hz: float = _p(50.0, "Hz", 1.0, 1000.0, "barometer rate")
     gps_rate_hz: float = _p(10.0, "Hz", 5.0, 10.0, "HIL_GPS rate")
-    mocap_rate_hz: float = _p(0.0, "Hz", 0.0, 500.0, "motion-capture ODOMETRY rate (0 = off)")
+    mocap_rate_hz: float = _p(
+        0.0,
+        "Hz",
+        0.0,
+        500.0,
+        "motion-capture pose rate, ODOMETRY datagrams to the companion's mocap port (0 = off)",
+    )
+    position_source: str = _p(
+        "gps",
+        "",
+        desc="what the autopilot's estimator takes its position from: the GPS, or the "
+        "motion-capture pose the companion forwards (the indoor lab; needs mocap_rate_hz)",
+        choices=("gps", "mocap"),
+    )
     joint_rate_hz: float = _p(50.0, "Hz", 0.0, 1000.0, "arm joint angle report rate (0 = off)")
     noise: bool = _p(True, "", desc="white noise on every sensor")
     bias: bool = _p(True, "", desc="turn-on bias and bias random walk on the IMU")
@@ -623,6 +636,9 @@ class RunConfig:
     sim_port: int = _p(4560, "", 1, 65535, "PX4 simulator TCP port (plant listens)")
     json_port: int = _p(9002, "", 1, 65535, "ArduPilot JSON UDP port (plant listens)")
     offboard_port: int = _p(14540, "", 1, 65535, "offboard UDP port (companion listens)")
+    mocap_port: int = _p(
+        14560, "", 1, 65535, "motion-capture UDP port (companion listens, the plant sends)"
+    )
     gcs_port: int = _p(14550, "", 1, 65535, "GCS UDP port")
     lockstep_timeout_s: float = _p(
         3.0, "s", 0.01, 600.0, "wall-clock wait for an autopilot answer before the plant stops"
@@ -781,6 +797,10 @@ _SECTIONS: dict[str, type] = {
 }
 
 
+#: The slowest motion-capture stream a mocap-positioned run accepts.
+MOCAP_MIN_RATE_HZ = 20.0
+
+
 def _validate(s: Scenario) -> Scenario:
     """Checks that span several values."""
     ratio = s.physics.rate_hz / s.sensors.imu_rate_hz
@@ -800,6 +820,13 @@ def _validate(s: Scenario) -> Scenario:
     if s.arm.cog_m > s.arm.length_m:
         raise ScenarioError(
             "arm.cog_m", s.arm.cog_m, f"must not exceed arm.length_m = {s.arm.length_m}"
+        )
+    if s.sensors.position_source == "mocap" and s.sensors.mocap_rate_hz < MOCAP_MIN_RATE_HZ:
+        raise ScenarioError(
+            "sensors.mocap_rate_hz",
+            s.sensors.mocap_rate_hz,
+            f"sensors.position_source = mocap needs at least {MOCAP_MIN_RATE_HZ:g} Hz (ArduPilot "
+            "calls a pose stream unhealthy after 300 ms; PX4's EKF2 wants tens of Hz)",
         )
     if s.mission.roll_deg is not None and s.mission.force_n is not None:
         raise ScenarioError(

@@ -332,31 +332,6 @@ class Px4Encoder:
             parts.append(self._state_quaternion(t))
         if s.joint_updated:
             parts.append(pk.named_value_float(t // 1000, _ARM_JOINT, plant.truth.joint_rad))
-        if s.mocap_updated and s.mocap is not None:
-            m = s.mocap
-            nan_cov = [math.nan] + [0.0] * 20
-            parts.append(
-                pk.pack(
-                    "ODOMETRY",
-                    time_usec=t,
-                    frame_id=1,  # MAV_FRAME_LOCAL_NED
-                    child_frame_id=12,  # MAV_FRAME_BODY_FRD: velocity in body axes
-                    x=m.pos_ned[0],
-                    y=m.pos_ned[1],
-                    z=m.pos_ned[2],
-                    q=m.q_ned_frd,
-                    vx=m.vel_frd[0],
-                    vy=m.vel_frd[1],
-                    vz=m.vel_frd[2],
-                    rollspeed=m.omega_frd[0],
-                    pitchspeed=m.omega_frd[1],
-                    yawspeed=m.omega_frd[2],
-                    pose_covariance=nan_cov,
-                    velocity_covariance=nan_cov,
-                    estimator_type=6,  # MAV_ESTIMATOR_TYPE_MOCAP
-                    quality=100,
-                )
-            )
         return b"".join(parts) if len(parts) > 1 else parts[0]
 
     def _state_quaternion(self, t: int) -> bytes:

@@ -53,6 +53,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--gui", action="store_true", help="PyBullet GUI")
     p.add_argument("--seed", type=int, default=None, help="random seed (run.seed)")
     p.add_argument("--record-to", default=None, help="write plant/truth records (JSON lines)")
+    p.add_argument(
+        "--mocap-to",
+        default=None,
+        metavar="HOST:PORT",
+        help="send the motion-capture pose (sensors.mocap_rate_hz) as ODOMETRY datagrams here, "
+        "the companion's mocap port",
+    )
     return p
 
 
@@ -75,6 +82,17 @@ def main(argv: list[str] | None = None) -> int:
     except ScenarioError as exc:
         print(f"udt-sim: {exc}", file=sys.stderr, flush=True)
         return EXIT_USAGE
+    mocap_to = None
+    if args.mocap_to is not None:
+        host, sep, port = args.mocap_to.rpartition(":")
+        if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+            print(
+                f"udt-sim: --mocap-to {args.mocap_to!r}: expected HOST:PORT, port in [1, 65535]",
+                file=sys.stderr,
+                flush=True,
+            )
+            return EXIT_USAGE
+        mocap_to = (host, int(port))
     # imported here so --help and scenario errors do not pay for PyBullet
     from sim.bridge import (
         ArduPilotBridge,
@@ -102,6 +120,12 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_ERROR
     tap = Tap(args.record_to, source="plant")
     hooks: list = [StatusPrinter(pacer)]
+    mocap = None
+    if mocap_to is not None and scenario.sensors.mocap_rate_hz > 0:
+        from sim.mocap import MocapStream
+
+        mocap = MocapStream(plant, mocap_to)
+        hooks.append(mocap)
     if tap.enabled:
         hooks.append(TruthRecorder(tap, run.record_rate_hz))
     bridge: Px4Bridge | ArduPilotBridge | None = None
@@ -167,6 +191,13 @@ def main(argv: list[str] | None = None) -> int:
         if bridge is not None:
             print(f"udt-sim: link: {bridge.summary()}", file=sys.stderr, flush=True)
             bridge.close()
+        if mocap is not None:
+            print(
+                f"udt-sim: mocap: sent={mocap.sent} unreachable={mocap.send_errors}",
+                file=sys.stderr,
+                flush=True,
+            )
+            mocap.close()
         tap.close()
         plant.close()
 

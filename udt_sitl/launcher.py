@@ -233,6 +233,8 @@ class Stack:
         self.scenario_file.write_text(scenario_toml(scenario))
         self.sim_port = 0
         self.offboard_port = 0
+        #: the companion's motion-capture port (the plant sends the pose there), 0 = no mocap
+        self.mocap_port = free_port(socket.SOCK_DGRAM) if scenario.sensors.mocap_rate_hz > 0 else 0
         self.phase = "START"  # the companion's mission phase, from its records
         self.sitl: Px4Sitl | ArduPilotSitl | None = None
         self._claim: Claim | None = None
@@ -253,7 +255,7 @@ class Stack:
                 sitl_binary("PX4_SITL_BIN", self.env),
                 self.out / "px4",
                 instance,
-                px4_sitl_params(s.vehicle),
+                px4_sitl_params(s.vehicle, s.sensors.position_source),
                 speed=speed,
             )
         w = s.world
@@ -262,7 +264,7 @@ class Stack:
             self.out / "ardupilot",
             (w.home_lat_deg, w.home_lon_deg, w.home_alt_m, 0.0),
             instance,
-            ardupilot_sitl_params(s.arm.ardupilot_servo),
+            ardupilot_sitl_params(s.arm.ardupilot_servo, s.sensors.position_source),
             speed=speed if speed is not None else 1.0,
         )
 
@@ -369,6 +371,8 @@ class Stack:
             argv += ["--pipeline"]
         argv += ["--duration", str(s.run.duration_s), "--seed", str(s.run.seed)]
         argv += ["--record-to", str(self.files["plant"])]
+        if self.mocap_port:
+            argv += ["--mocap-to", f"127.0.0.1:{self.mocap_port}"]
         self._spawn("plant", argv)
         m = self._wait_line("plant", LISTEN_RE, START_TIMEOUT_S)
         self.sim_port = int(m.group(3))
@@ -387,6 +391,8 @@ class Stack:
         argv = [*_entry("udt_sitl.offboard"), "--connect", conn, "--autopilot", dialect]
         argv += ["--scenario", str(self.scenario_file), "--record-to", str(self.files["companion"])]
         argv += ["--summary-out", str(self.out / "companion.json")]
+        if self.mocap_port:
+            argv += ["--mocap", f"udpin:127.0.0.1:{self.mocap_port}"]
         if self.sitl is not None:
             # what the SITL was set up with, read back before arming (udt-offboard --expect-param)
             for k, v in self.sitl.params.items():

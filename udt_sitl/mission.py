@@ -572,9 +572,13 @@ class Mission:
                 req.append((Request.SET_MODE, 0.0))
         elif ph is Phase.ARM:
             if tel.armed:
-                # the local frame onto W: the vehicle rests at start_w (see MissionPlan)
-                self.offset_w = self.plan.start_w - tel.pos_w
-                tel.pos_w = self.plan.start_w.copy()
+                if self.s.sensors.position_source == "mocap":
+                    # the autopilot's local frame is the lab's (the mocap pose it fuses): W
+                    self.offset_w = np.zeros(3)
+                else:
+                    # the local frame onto W: the vehicle rests at start_w (see MissionPlan)
+                    self.offset_w = self.plan.start_w - tel.pos_w
+                    tel.pos_w = self.plan.start_w.copy()
                 self._home = tel.pos_w.copy()
                 self._go(t, Phase.TAKEOFF, "autopilot reports armed")
                 self._start_segment(tel, self._home + self.m.takeoff_alt_m * E3, CLIMB_SPEED_M_S)

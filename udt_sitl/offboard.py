@@ -95,6 +95,8 @@ def _msg_id(name: str) -> int:
 #: How often an unanswered parameter is asked for again, and how long before it counts as
 #: missing (sim time: a firmware that lacks the name answers nothing, PX4 and ArduPilot alike).
 PARAM_RETRY_US = 1_000_000
+#: SET_GPS_GLOBAL_ORIGIN is sent again this often until the autopilot has a local position
+ORIGIN_RETRY_US = 1_000_000
 PARAM_TIMEOUT_US = 20_000_000
 
 
@@ -197,6 +199,9 @@ class OffboardNode:
         # The arguments of the last SET_ATTITUDE_TARGET (``last_setpoint`` builds the message).
         self._setpoint_fields: tuple[Any, ...] | None = None
         self.keepalives = 0
+        self.mocap_forwarded = 0
+        self.mocap_dropped = 0
+        self._t_origin_us = -(10**12)
         self.est: WrenchEstimate | None = None
         self.est_h: WrenchEstimate | None = None
         self.estimate_ok = True
@@ -378,6 +383,19 @@ class OffboardNode:
             out.extend(self._request(req, value, t_us))
         if self.hb.seen:
             out.extend(self.d.param_request_read(n) for n in self.params.due(t_us))
+            if (
+                self.d.external_pose_needs_origin
+                and self.s.sensors.position_source == "mocap"
+                and not self.position_seen
+                and t_us - self._t_origin_us >= ORIGIN_RETRY_US
+            ):
+                # indoors there is no GPS to give the EKF its origin: the lab's, the world's
+                # home, until the autopilot streams its local position (it does once it has one)
+                self._t_origin_us = t_us
+                w = self.s.world
+                out.append(
+                    self.d.set_global_origin(w.home_lat_deg, w.home_lon_deg, w.home_alt_m, t_us)
+                )
         d = self.d
         if self.est is not None and self.estimate_ok:
             # world NED: (x, -y, -z) of W (the bits of * (1, -1, -1)); R @ tau numpy's product
@@ -540,6 +558,24 @@ class OffboardNode:
 
     # -- summary -----------------------------------------------------------------------------
 
+    def forward_mocap(self, msgs: Sequence[Any]) -> None:
+        """The lab's pose stream (ODOMETRY datagrams on ``--mocap``) to the autopilot, as its
+        estimator fuses it (``Dialect.external_pose``), once the autopilot has been heard.
+        Anything else on that port, or a pose that is not finite, is counted and dropped."""
+        out = []
+        for m in msgs:
+            if m.get_type() != "ODOMETRY" or not all(
+                math.isfinite(v) for v in (m.x, m.y, m.z, *m.q)
+            ):
+                self.mocap_dropped += 1
+                continue
+            if self.heartbeats == 0:
+                continue  # no autopilot to send to yet (a udpin link has no peer address)
+            out.append(self.d.external_pose(m))
+        if out:
+            self.link.send_many(out)
+            self.mocap_forwarded += len(out)
+
     def summary(self) -> dict[str, Any]:
         def mean(v: list[float]) -> float | None:
             a = np.asarray(v, dtype=float)
@@ -564,6 +600,8 @@ class OffboardNode:
             ],
             "steps": self.steps,
             "keepalives": self.keepalives,
+            "mocap_forwarded": self.mocap_forwarded,
+            "mocap_dropped": self.mocap_dropped,
             "motor_messages": self.motor_messages,
             "params_read_back": dict(self.params.got),
             "sim_time_s": self.t_us * 1e-6,
@@ -598,6 +636,13 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=191,
         help="MAVLink component id (191 onboard computer)",
+    )
+    ap.add_argument(
+        "--mocap",
+        default=None,
+        metavar="CONN",
+        help="the lab's motion-capture pose stream (ODOMETRY datagrams, e.g. "
+        "udpin:0.0.0.0:14560), forwarded to the autopilot as its estimator fuses it",
     )
     ap.add_argument(
         "--expect-param",
@@ -670,6 +715,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     except (LinkError, DialectError, ValueError, OSError) as exc:
         return _refuse(f"cannot open {args.connect}: {exc}")
+    mocap_link = None
+    if args.mocap is not None:
+        try:
+            mocap_link = Link(args.mocap, name="mocap")
+        except (LinkError, ValueError, OSError) as exc:
+            link.close()
+            return _refuse(f"cannot open --mocap {args.mocap}: {exc}")
     tap = Tap(args.record_to, source="companion")
     node = OffboardNode(scenario, plan, link, dialect, args.autopilot, tap, expect_params=expect)
     if args.share_cpu and hasattr(os, "sched_yield"):
@@ -680,7 +732,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     cpu0 = time.process_time()
     steps0 = node.steps
     try:
-        rc = _run(node, link, args.wait_timeout, args.silence_timeout, step_cost)
+        rc = _run(node, link, args.wait_timeout, args.silence_timeout, step_cost, mocap_link)
     except KeyboardInterrupt:
         node._say("interrupted")
     except LinkError as exc:
@@ -688,6 +740,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         tap.close()
         link.close()
+        if mocap_link is not None:
+            mocap_link.close()
         if args.summary_out is not None:
             summ = node.summary()
             if step_cost:
@@ -709,7 +763,12 @@ def _no_yield() -> None:
 
 
 def _run(
-    node: OffboardNode, link: Link, wait_timeout: float, silence_timeout: float, cost: list[float]
+    node: OffboardNode,
+    link: Link,
+    wait_timeout: float,
+    silence_timeout: float,
+    cost: list[float],
+    mocap_link: Link | None = None,
 ) -> int:
     """The receive loop. Wall clock only here: the silence timeouts, the step-cost figure, and
     the keep-alive (MAVSDK's habit): when no IMU sample arrived for KEEPALIVE_S, the last
@@ -722,6 +781,10 @@ def _run(
     steps = node.steps
     while not mission.done:
         msgs = link.poll(KEEPALIVE_S / 2)
+        if mocap_link is not None:
+            poses = mocap_link.poll(0.0)
+            if poses:
+                node.forward_mocap(poses)
         now = wall_clock()
         if msgs:
             got_any = True

@@ -37,6 +37,8 @@ from typing import IO
 from firmware_interface.scenario import VehicleConfig
 
 __all__ = [
+    "ARDUPILOT_MOCAP_PARAMS",
+    "PX4_MOCAP_PARAMS",
     "PX4_SITL_PARAMS",
     "ArduPilotSitl",
     "Px4Sitl",
@@ -75,7 +77,27 @@ PX4_SITL_PARAMS: dict[str, float] = {
 }
 
 
-def px4_sitl_params(vehicle: VehicleConfig) -> dict[str, float]:
+#: EKF2 on the mocap pose the companion forwards (sensors.position_source = "mocap"), as a lab
+#: sets it up: vision horizontal and vertical position, velocity and yaw (EKF2_EV_CTRL bits
+#: 0-3), vision as the height reference (EKF2_HGT_REF 3), no GPS fusion (EKF2_GPS_CTRL 0).
+PX4_MOCAP_PARAMS: dict[str, float] = {"EKF2_EV_CTRL": 15, "EKF2_HGT_REF": 3, "EKF2_GPS_CTRL": 0}
+#: EKF3 on it: the pose from MAVLink (VISO_TYPE 1) as the source of horizontal and vertical
+#: position and velocity and of yaw (EK3_SRC1_* 6, ExternalNav), and no GPS (GPS1_TYPE 0), as
+#: indoors: the companion sends the EKF its origin (SET_GPS_GLOBAL_ORIGIN). With ArduPilot's
+#: simulated GPS left on, the origin it set carried that GPS's height error (2 cm) into the
+#: local position.
+ARDUPILOT_MOCAP_PARAMS: dict[str, float] = {
+    "VISO_TYPE": 1,
+    "GPS1_TYPE": 0,
+    "EK3_SRC1_POSXY": 6,
+    "EK3_SRC1_VELXY": 6,
+    "EK3_SRC1_POSZ": 6,
+    "EK3_SRC1_VELZ": 6,
+    "EK3_SRC1_YAW": 6,
+}
+
+
+def px4_sitl_params(vehicle: VehicleConfig, position_source: str = "gps") -> dict[str, float]:
     """PX4_SITL_PARAMS and the airframe's geometry as the plant's (as a Gazebo model and its
     airframe file agree): the rotor positions CA_ROTORn_PX / PY (FRD, m, PX4 quad-X order) and
     the moment coefficients CA_ROTORn_KM (drag torque over thrust, + for CCW), so that PX4's
@@ -89,10 +111,12 @@ def px4_sitl_params(vehicle: VehicleConfig) -> dict[str, float]:
         out[f"CA_ROTOR{i}_PX"] = round(vehicle.rotor_arm_m * math.cos(a), 6)
         out[f"CA_ROTOR{i}_PY"] = round(vehicle.rotor_arm_m * math.sin(a), 6)
         out[f"CA_ROTOR{i}_KM"] = round(vehicle.k_m_over_k_f if ccw else -vehicle.k_m_over_k_f, 6)
+    if position_source == "mocap":
+        out.update(PX4_MOCAP_PARAMS)
     return out
 
 
-def ardupilot_sitl_params(servo: int) -> dict[str, float]:
+def ardupilot_sitl_params(servo: int, position_source: str = "gps") -> dict[str, float]:
     """ArduCopter parameters of a SITL run against this plant: quad-X, thrust setpoints
     (GUID_OPTIONS 8) without angle boost (ATC_ANGLE_BOOST 0, as the companion's offboard_setup
     also sets it: the thrust sent is the collective thrust), the arm's servo free for
@@ -104,7 +128,7 @@ def ardupilot_sitl_params(servo: int) -> dict[str, float]:
     ATC_RAT_RLL_P 0.35 (default 0.135): in contact the vehicle turns about the tool tip, and
     the default left that roll mode lightly damped (docs/REAL_FIRMWARE.md); free air stays
     stable past 0.7. On a real vehicle these belong to its motors and its tuning."""
-    return {
+    out: dict[str, float] = {
         "FRAME_CLASS": 1,
         "FRAME_TYPE": 1,
         "GUID_OPTIONS": 8,
@@ -122,6 +146,9 @@ def ardupilot_sitl_params(servo: int) -> dict[str, float]:
         "MOT_BAT_VOLT_MAX": 0,
         "ATC_RAT_RLL_P": 0.35,
     }
+    if position_source == "mocap":
+        out.update(ARDUPILOT_MOCAP_PARAMS)
+    return out
 
 
 def _num(v: float) -> str:

@@ -99,6 +99,8 @@ def summarize(
             "companion/force_est_n",
             "companion/force_est_hybrid_n",
             "companion/phase",
+            "plant/truth/pos_w",
+            "companion/ap/pos_w",
         ),
     )
     phases = [
@@ -182,6 +184,7 @@ def summarize(
     c0 = spans.get("INTERACT", spans.get("HOLD", (-1, -1)))[0]
     out["observer_rms_n"] = _rms_error(te, fest, tf, fe, c0, h1)
     out["observer_hybrid_rms_n"] = _rms_error(th, fhyb, tf, fe, c0, h1)
+    out["position_error_p95_m"] = _position_errors(ser, spans)
     out["phases"] = [{"t_s": t * 1e-6, "phase": name} for t, name in phases]
     final = phases[-1][1] if phases else "NONE"
     out["final_phase"] = final
@@ -226,6 +229,62 @@ def bound_failures(sm: dict[str, Any], autopilot: str = "sim") -> list[str]:
     sl = sm.get("slide_m")
     if sl is None or not sl <= b["slide_m"]:
         out.append(f"slide_m {sl} over {b['slide_m']:g} m")
+    return out
+
+
+#: Where the autopilot's position estimate is compared with the truth: resting armed (the
+#: second before take-off), in the calibration hover (the 2 s before the transit to the
+#: approach point) and in contact (INTERACT and HOLD).
+POSITION_WINDOWS = {
+    "ground": ("TAKEOFF", -1.0, "TAKEOFF", 0.0),
+    "hover": ("GOTO_APPROACH", -2.0, "GOTO_APPROACH", 0.0),
+    "contact": ("INTERACT", 0.0, "RETREAT", 0.0),
+}
+
+
+#: Issue 12: under motion capture the autopilot's estimate within 2 cm of the truth.
+MOCAP_POSITION_TOL_M = 0.02
+
+
+def position_failures(sm: dict[str, Any], tol_m: float = MOCAP_POSITION_TOL_M) -> list[str]:
+    """What of ``position_error_p95_m`` is over ``tol_m`` (or missing), one line each."""
+    out = []
+    for window, e in (sm.get("position_error_p95_m") or {}).items():
+        if e is None:
+            out.append(f"position error {window}: the run never got there")
+            continue
+        for k in ("dz", "dxy"):
+            if not e[k] <= tol_m:
+                out.append(f"position error {window} {k} {e[k]:.4f} m over {tol_m:g} m")
+    return out or ([] if sm.get("position_error_p95_m") else ["no position error figures"])
+
+
+def _position_errors(ser: dict[str, Any], spans: dict[str, tuple[int, int]]) -> dict[str, Any]:
+    """95th percentile of |dz| and |dxy| (m) of the autopilot's estimate (companion/ap/pos_w,
+    in W) against the truth at the nearest record, per POSITION_WINDOWS entry (None when the
+    run never got there)."""
+    te = np.asarray(ser["companion/ap/pos_w"].t, dtype=np.int64)
+    tt = np.asarray(ser["plant/truth/pos_w"].t, dtype=np.int64)
+    out: dict[str, Any] = {}
+    if te.size == 0 or tt.size == 0:
+        return {k: None for k in POSITION_WINDOWS}
+    pe = np.asarray(ser["companion/ap/pos_w"].v, dtype=np.float64).reshape(-1, 3)
+    pt = np.asarray(ser["plant/truth/pos_w"].v, dtype=np.float64).reshape(-1, 3)
+    for name, (a, da, b, db) in POSITION_WINDOWS.items():
+        if a not in spans or b not in spans:
+            out[name] = None
+            continue
+        lo, hi = spans[a][0] + int(da * 1e6), spans[b][0] + int(db * 1e6)
+        m = (te >= lo) & (te <= hi)
+        if not np.any(m):
+            out[name] = None
+            continue
+        i = np.clip(np.searchsorted(tt, te[m]), 0, tt.size - 1)
+        e = pe[m] - pt[i]
+        out[name] = {
+            "dz": float(np.percentile(np.abs(e[:, 2]), 95)),
+            "dxy": float(np.percentile(np.hypot(e[:, 0], e[:, 1]), 95)),
+        }
     return out
 
 

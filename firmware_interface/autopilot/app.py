@@ -48,7 +48,7 @@ from firmware_interface.autopilot.offboard_api import (
 from firmware_interface.autopilot.params import AutopilotParams
 from firmware_interface.autopilot.sim_side import SimConnection
 from firmware_interface.link import Link, wall_clock
-from firmware_interface.px4_sim import Frame, HilSensor, SensorFields, decode
+from firmware_interface.px4_sim import Frame, HilSensor, SensorFields
 from firmware_interface.scenario import Scenario
 from firmware_interface.signing import SigningConfig
 from firmware_interface.tap import Tap
@@ -59,7 +59,6 @@ _MSG_HIL_SENSOR = 107
 _MSG_HIL_GPS = 113
 _MSG_HIL_STATE_QUATERNION = 115
 _MSG_NAMED_VALUE_FLOAT = 251
-_MSG_ODOMETRY = 331
 _OFFBOARD = cmdr.OFFBOARD
 _ARMED_IDLE = 0.001  # motor command at armed idle, as seen from PX4 SITL (PROTOCOLS.md s. 1)
 _SENSOR_STALE_US = 500_000
@@ -258,6 +257,12 @@ class Autopilot:
         k = self.params.est_pos_gain
         self.pos.k_pos, self.pos.k_vel, self.pos.k_bias = k[0], k[1], k[2]
 
+    def on_external_position(self, pos_ned: tuple[float, float, float]) -> None:
+        """A motion-capture position (NED, m) from the offboard link, at the sample's arrival."""
+        self.pos.mocap(self.t_us, pos_ned, 1.0 / max(1.0, self.sc.sensors.mocap_rate_hz))
+        if not self.home_set and self.pos.converged:
+            self.home_ned = list(self.pos.pos)
+
     def on_attitude_target(self, msg: Any) -> None:
         tm = msg.type_mask
         sp = self.sp
@@ -330,11 +335,6 @@ class Autopilot:
                 self.arm_joint_rad = value
                 # relayed as the flat wire tuple of NAMED_VALUE_FLOAT (offboard_api frames it)
                 self.relay.append((W_NAMED_VALUE_FLOAT, (self.t_ms, value, _ARM_JOINT)))
-        elif mid == _MSG_ODOMETRY:
-            m = decode(f).fields
-            self.pos.mocap(
-                self.t_us, (m["x"], m["y"], m["z"]), 1.0 / max(1.0, self.sc.sensors.mocap_rate_hz)
-            )
         return False
 
     def _on_gps(self, m: dict[str, Any]) -> None:
@@ -344,6 +344,8 @@ class Autopilot:
             vel = (m["vn"] * 0.01, m["ve"] * 0.01, m["vd"] * 0.01)
         if vel is not None and m["fix_type"] >= 3:
             self.att.gps_velocity(self.t_us, vel, self.g)
+        if self.sc.sensors.position_source == "mocap":
+            return  # as PX4 with EKF2_GPS_CTRL 0: the position comes from the mocap pose
         self.pos.gps(
             self.t_us,
             m["lat"] * 1e-7,

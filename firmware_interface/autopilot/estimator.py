@@ -280,6 +280,7 @@ class PositionEstimator:
         self.gps_fix = 0
         self.gps_sats = 0
         self.gps_count = 0
+        self.mocap_count = 0
 
     def predict(self, dt: float, R: tuple[float, ...], f: tuple[float, float, float]) -> None:
         """Integrate a_NED = R f + g e3 - bias over dt."""
@@ -354,6 +355,7 @@ class PositionEstimator:
             self._correct_pos(2, float(p[2]), dt, self.k_pos)
 
     def mocap(self, t_us: int, pos_ned: tuple[float, float, float], dt: float) -> None:
+        self.mocap_count += 1
         if not self.have_pos:
             self.pos = list(pos_ned)
             self.have_pos = True
@@ -378,7 +380,7 @@ class PositionEstimator:
 
     @property
     def converged(self) -> bool:
-        return self.have_pos and self.have_baro and self.gps_count >= 10
+        return self.have_pos and self.have_baro and (self.gps_count >= 10 or self.mocap_count >= 10)
 
 
 class BootCalibration:

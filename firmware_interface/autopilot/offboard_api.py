@@ -265,6 +265,9 @@ class OffboardServer:
         d.on("PARAM_REQUEST_LIST", self._on_param_request_list)
         d.on("PARAM_REQUEST_READ", self._on_param_request_read)
         d.on("PARAM_SET", self._on_param_set)
+        d.on("ODOMETRY", self._on_odometry)
+        self.odometry_fused = 0
+        self.odometry_ignored = 0
         # The streams built as flat wire tuples (framed without a pymavlink object).
         self._flat: dict[int, tuple[_Wire, Callable[[], Flat]]] = {
             M_GLOBAL_POSITION_INT: (_W_GLOBAL_POSITION_INT, self.global_position_int_flat),
@@ -589,6 +592,26 @@ class OffboardServer:
             self.setpoints_rejected += 1
             return
         self.ap.on_position_target(msg)
+
+    def _on_odometry(self, msg: Any) -> None:
+        """An external pose (a lab's mocap, forwarded by the companion), as PX4's
+        mavlink_receiver routes it: a local NED or FRD frame, estimator VISION, VIO or UNKNOWN
+        to the estimator (vehicle_visual_odometry, what EKF2 fuses); MOCAP goes to
+        vehicle_mocap_odometry, which EKF2 does not read, and is ignored here too."""
+        if (
+            msg.frame_id in (mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_FRD)
+            and msg.estimator_type
+            in (
+                mav.MAV_ESTIMATOR_TYPE_VISION,
+                mav.MAV_ESTIMATOR_TYPE_VIO,
+                mav.MAV_ESTIMATOR_TYPE_UNKNOWN,
+            )
+            and math.isfinite(msg.x + msg.y + msg.z)
+        ):
+            self.odometry_fused += 1
+            self.ap.on_external_position((msg.x, msg.y, msg.z))
+        else:
+            self.odometry_ignored += 1
 
     def _on_ping(self, msg: Any) -> None:
         if msg.target_system == 0:  # a request; answers carry the requester as target

@@ -63,6 +63,7 @@ MAV_STATE_STANDBY = 3
 MAV_STATE_ACTIVE = 4
 MAV_PARAM_TYPE_INT32 = 6
 MAV_PARAM_TYPE_REAL32 = 9
+MAV_ESTIMATOR_TYPE_VISION = 2  # a visual / external pose source: what EKF2 fuses
 FORCE_ARM_MAGIC = 21196.0  # param2 of ARM_DISARM that skips the pre-arm checks (PX4, ArduPilot)
 
 # SET_ATTITUDE_TARGET type_mask bits (PROTOCOLS.md section 2).
@@ -482,6 +483,52 @@ class Dialect(ABC):
         if not -1.0 <= v <= 1.0:
             raise DialectError(f"servo command must be in [-1, 1], got {v:g}")
         return v
+
+    #: ODOMETRY.frame_id of a forwarded external pose (MAV_FRAME_LOCAL_NED: PX4 takes it as
+    #: aligned with north, as a surveyed lab frame is)
+    odometry_frame: int = 1
+
+    #: whether the EKF needs SET_GPS_GLOBAL_ORIGIN before it fuses an external pose and
+    #: reports a local position (ArduPilot's EKF3 without a GPS: yes; PX4's EKF2: no)
+    external_pose_needs_origin: bool = False
+
+    def set_global_origin(
+        self, lat_deg: float, lon_deg: float, alt_m: float, time_usec: int
+    ) -> Msg:
+        """SET_GPS_GLOBAL_ORIGIN (48): the EKF's origin where no GPS gives it (indoors)."""
+        return self.mav.set_gps_global_origin_encode(
+            self.target.system,
+            round(lat_deg * 1e7),
+            round(lon_deg * 1e7),
+            round(alt_m * 1000.0),
+            int(time_usec),
+        )
+
+    def external_pose(self, odom: Msg) -> Msg:
+        """A motion-capture ODOMETRY (the lab's pose stream) as this firmware fuses it: the
+        pose, rates, velocity and covariances kept, frame_id ``odometry_frame``, child frame
+        MAV_FRAME_BODY_FRD, estimator MAV_ESTIMATOR_TYPE_VISION (PX4's EKF2 reads only
+        vehicle_visual_odometry: MOCAP-typed ODOMETRY goes to a topic it never fuses)."""
+        return self.mav.odometry_encode(
+            int(odom.time_usec),
+            self.odometry_frame,
+            12,  # MAV_FRAME_BODY_FRD
+            float(odom.x),
+            float(odom.y),
+            float(odom.z),
+            [float(v) for v in odom.q],
+            float(odom.vx),
+            float(odom.vy),
+            float(odom.vz),
+            float(odom.rollspeed),
+            float(odom.pitchspeed),
+            float(odom.yawspeed),
+            [float(v) for v in odom.pose_covariance],
+            [float(v) for v in odom.velocity_covariance],
+            int(getattr(odom, "reset_counter", 0)),
+            MAV_ESTIMATOR_TYPE_VISION,
+            int(getattr(odom, "quality", 0)),
+        )
 
     def debug_vect(self, name: str, time_usec: int, xyz: Sequence[float]) -> Msg:
         """DEBUG_VECT (250), e.g. "F_EXT" / "M_EXT" for the wrench estimate (PROTOCOLS.md §6)."""

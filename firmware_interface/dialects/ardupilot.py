@@ -75,6 +75,10 @@ class ArduPilotDialect(Dialect):
     # subscribe to it: a board without HIGHRES_IMU is not supported.)
     imu_message = "HIGHRES_IMU"
     motor_message = "SERVO_OUTPUT_RAW"
+    #: GCS_MAVLINK::handle_odometry drops any ODOMETRY but frame_id MAV_FRAME_LOCAL_FRD (20)
+    #: with child MAV_FRAME_BODY_FRD, and fuses its position as NED all the same
+    odometry_frame = 20
+    external_pose_needs_origin = True
 
     @property
     def modes(self) -> dict[str, int]:

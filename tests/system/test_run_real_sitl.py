@@ -22,7 +22,10 @@ import pytest
 from firmware_interface.scenario import Scenario, load_case
 from udt_sitl import sitl
 from udt_sitl.launcher import apply_overrides, run
-from udt_sitl.summary import bound_failures
+from udt_sitl.summary import bound_failures, position_failures
+
+#: the scenario keys of a lab run: a 50 Hz mocap stream, and the estimator on it
+MOCAP = {"sensors.mocap_rate_hz": 50.0, "sensors.position_source": "mocap"}
 
 pytestmark = pytest.mark.system
 
@@ -48,8 +51,9 @@ def _check(res_dir: Path, sm: dict, autopilot: str, expected: dict[str, float]) 
     assert logs and all(p.stat().st_size > 0 for p in logs)
 
 
-def _fly_and_check(s: Scenario, autopilot: str, tmp_path: Path) -> None:
-    """One whole run on real firmware (PX4 in full lockstep, ArduPilot paced), held to the bounds."""
+def _fly_and_check(s: Scenario, autopilot: str, tmp_path: Path) -> Path:
+    """One whole run on real firmware (PX4 in full lockstep, ArduPilot paced), held to the
+    bounds, with every SITL parameter read back; the run folder."""
     paced = autopilot == "ardupilot"
     res = run(
         s,
@@ -60,12 +64,19 @@ def _fly_and_check(s: Scenario, autopilot: str, tmp_path: Path) -> None:
         record=False,
         wall_timeout_s=600.0,
     )
+    src = s.sensors.position_source
     expected = (
-        sitl.px4_sitl_params(s.vehicle)
+        sitl.px4_sitl_params(s.vehicle, src)
         if autopilot == "px4"
-        else sitl.ardupilot_sitl_params(s.arm.ardupilot_servo)
+        else sitl.ardupilot_sitl_params(s.arm.ardupilot_servo, src)
     )
     _check(res.out_dir, res.summary, autopilot, expected)
+    if src == "mocap":
+        # issue 12: the estimate within 2 cm of the truth (p95 |dz|, |dxy|, summary.py windows)
+        comp = json.loads((res.out_dir / "companion.json").read_text())
+        assert comp["mocap_forwarded"] > 0 and comp["mocap_dropped"] == 0, comp
+        assert position_failures(res.summary) == [], res.summary["position_error_p95_m"]
+    return res.out_dir
 
 
 @PX4
@@ -101,6 +112,16 @@ def test_other_pose_with_real_px4(beta_deg: float, roll_deg: float, tmp_path: Pa
 @pytest.mark.parametrize(("beta_deg", "roll_deg"), OTHER_POSES)
 def test_other_pose_with_real_ardupilot(beta_deg: float, roll_deg: float, tmp_path: Path) -> None:
     _fly_and_check(_pose(beta_deg, roll_deg), "ardupilot", tmp_path)
+
+
+@pytest.mark.parametrize(
+    "autopilot", [pytest.param("px4", marks=PX4), pytest.param("ardupilot", marks=ARDUPILOT)]
+)
+def test_the_lab_setup_flies_on_the_forwarded_mocap_pose(autopilot: str, tmp_path: Path) -> None:
+    # issue 12 item 4: PX4 EKF2_EV_CTRL / ArduPilot VISO_TYPE + EK3_SRC1_* (read back), the
+    # companion forwarding the plant's mocap pose, the estimate within 2 cm of the truth
+    s = load_case(3).override({**MOCAP, "run.duration_s": DURATION_S})
+    _fly_and_check(s, autopilot, tmp_path)
 
 
 @PX4

@@ -3,8 +3,6 @@ decoded with pymavlink (PROTOCOLS.md section 1, docs/INTERFACES.md)."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
@@ -21,7 +19,7 @@ def _decode(data: bytes) -> list[mav.MAVLink_message]:
     return out
 
 
-def test_tick_contents_over_one_second_with_mocap() -> None:
+def test_tick_contents_over_one_second_with_mocap_on() -> None:
     sc = load_case(3).override({"sensors.mocap_rate_hz": 50.0})
     plant = Plant(sc, np.random.default_rng(2))
     try:
@@ -35,19 +33,11 @@ def test_tick_contents_over_one_second_with_mocap() -> None:
             assert msgs[0].time_usec == plant.time_us
             for m in msgs:
                 counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
-        # rates: IMU 250, GPS 10, state at 5000 us over 4000 us ticks (200 Hz), joint 50, mocap 50
+        # rates: IMU 250, GPS 10, state at 5000 us over 4000 us ticks (200 Hz), joint 50; the
+        # mocap pose goes to the companion (sim/mocap.py), never over the simulator link
         assert counts["HIL_SENSOR"] == 250 and abs(counts["HIL_GPS"] - 10) <= 1
         assert abs(counts["HIL_STATE_QUATERNION"] - 200) <= 2
-        assert abs(counts["NAMED_VALUE_FLOAT"] - 50) <= 1 and abs(counts["ODOMETRY"] - 50) <= 1
-        odo: list[mav.MAVLink_message] = []
-        while not odo:
-            plant.step([0.0] * 4, 0.0)
-            odo = [m for m in _decode(enc.tick()) if m.get_type() == "ODOMETRY"]
-        o = odo[0]
-        assert (o.frame_id, o.child_frame_id) == (1, 12)
-        # resting: D = -0.03 m; 1 mm mocap noise -> 5 mm bound
-        assert abs(o.z + 0.03) < 0.005 and abs(o.q[0] - 1.0) < 1e-3
-        assert math.isnan(o.pose_covariance[0])  # unknown covariance, as MAVLink defines
+        assert abs(counts["NAMED_VALUE_FLOAT"] - 50) <= 1 and "ODOMETRY" not in counts
         enc.set_state_interval(-1)  # -1 switches it off
         for _ in range(10):
             plant.step([0.0] * 4, 0.0)
