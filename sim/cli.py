@@ -16,6 +16,7 @@ timeout, 4 autopilot gone, 1 anything else (PROTOCOLS.md sections 1 and 3).
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import traceback
 
@@ -54,6 +55,14 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="random seed (run.seed)")
     p.add_argument("--record-to", default=None, help="write plant/truth records (JSON lines)")
     p.add_argument(
+        "--companion-gate",
+        type=int,
+        default=None,
+        metavar="PORT",
+        help="lockstep with a companion outside the firmware's loop: listen on this UDP port "
+        "for its clock (udt-offboard --clock-to) and stay within two control periods of it",
+    )
+    p.add_argument(
         "--mocap-to",
         default=None,
         metavar="HOST:PORT",
@@ -75,8 +84,15 @@ def _scenario(args: argparse.Namespace) -> Scenario:
     return s.override(over) if over else s
 
 
+def _terminated(signum: int, frame: object) -> None:
+    # SIGTERM (the launcher's stop): leave through the finally blocks, which close the records
+    # and print the link counters
+    raise SystemExit(128 + signum)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    signal.signal(signal.SIGTERM, _terminated)
     try:
         scenario = _scenario(args)
     except ScenarioError as exc:
@@ -120,6 +136,16 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_ERROR
     tap = Tap(args.record_to, source="plant")
     hooks: list = [StatusPrinter(pacer)]
+    gate = None
+    if args.companion_gate is not None:
+        from sim.companion_gate import CompanionGate
+
+        gate = CompanionGate(
+            round(2e6 / scenario.companion.control_rate_hz),
+            host=args.host,
+            port=args.companion_gate,
+        )
+        hooks.append(gate)
     mocap = None
     if mocap_to is not None and scenario.sensors.mocap_rate_hz > 0:
         from sim.mocap import MocapStream
@@ -191,6 +217,9 @@ def main(argv: list[str] | None = None) -> int:
         if bridge is not None:
             print(f"udt-sim: link: {bridge.summary()}", file=sys.stderr, flush=True)
             bridge.close()
+        if gate is not None:
+            print(f"udt-sim: companion gate: {gate.summary()}", file=sys.stderr, flush=True)
+            gate.close()
         if mocap is not None:
             print(
                 f"udt-sim: mocap: sent={mocap.sent} unreachable={mocap.send_errors}",

@@ -235,6 +235,9 @@ class Stack:
         self.offboard_port = 0
         #: the companion's motion-capture port (the plant sends the pose there), 0 = no mocap
         self.mocap_port = free_port(socket.SOCK_DGRAM) if scenario.sensors.mocap_rate_hz > 0 else 0
+        #: PX4 in full lockstep: the plant also keeps within two control periods of the
+        #: companion's clock (sim/companion_gate.py); 0 = no gate
+        self.gate_port = free_port(socket.SOCK_DGRAM) if autopilot == "px4" and not realtime else 0
         self.phase = "START"  # the companion's mission phase, from its records
         self.sitl: Px4Sitl | ArduPilotSitl | None = None
         self._claim: Claim | None = None
@@ -373,6 +376,8 @@ class Stack:
         argv += ["--record-to", str(self.files["plant"])]
         if self.mocap_port:
             argv += ["--mocap-to", f"127.0.0.1:{self.mocap_port}"]
+        if self.gate_port:
+            argv += ["--companion-gate", str(self.gate_port)]
         self._spawn("plant", argv)
         m = self._wait_line("plant", LISTEN_RE, START_TIMEOUT_S)
         self.sim_port = int(m.group(3))
@@ -393,6 +398,8 @@ class Stack:
         argv += ["--summary-out", str(self.out / "companion.json")]
         if self.mocap_port:
             argv += ["--mocap", f"udpin:127.0.0.1:{self.mocap_port}"]
+        if self.gate_port:
+            argv += ["--clock-to", f"127.0.0.1:{self.gate_port}"]
         if self.sitl is not None:
             # what the SITL was set up with, read back before arming (udt-offboard --expect-param)
             for k, v in self.sitl.params.items():

@@ -29,9 +29,12 @@ and the per-step cost figure), never by the estimation or control code.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
+import socket
+import struct
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -638,6 +641,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="MAVLink component id (191 onboard computer)",
     )
     ap.add_argument(
+        "--clock-to",
+        default=None,
+        metavar="HOST:PORT",
+        help="report the sim time of each autopilot batch acted on to a plant holding a "
+        "lockstep with the companion (udt-sim --companion-gate)",
+    )
+    ap.add_argument(
         "--mocap",
         default=None,
         metavar="CONN",
@@ -715,6 +725,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     except (LinkError, DialectError, ValueError, OSError) as exc:
         return _refuse(f"cannot open {args.connect}: {exc}")
+    clock = None
+    if args.clock_to is not None:
+        host, sep, port = args.clock_to.rpartition(":")
+        if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+            link.close()
+            return _refuse(f"--clock-to {args.clock_to!r}: expected HOST:PORT, port in [1, 65535]")
+        clock = SimClockReport((host, int(port)))
     mocap_link = None
     if args.mocap is not None:
         try:
@@ -732,7 +749,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     cpu0 = time.process_time()
     steps0 = node.steps
     try:
-        rc = _run(node, link, args.wait_timeout, args.silence_timeout, step_cost, mocap_link)
+        rc = _run(node, link, args.wait_timeout, args.silence_timeout, step_cost, mocap_link, clock)
     except KeyboardInterrupt:
         node._say("interrupted")
     except LinkError as exc:
@@ -742,6 +759,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         link.close()
         if mocap_link is not None:
             mocap_link.close()
+        if clock is not None:
+            clock.done()
         if args.summary_out is not None:
             summ = node.summary()
             if step_cost:
@@ -762,6 +781,30 @@ def _no_yield() -> None:
     return None
 
 
+class SimClockReport:
+    """The companion's side of the plant's companion gate (sim/companion_gate.py): after each
+    batch of autopilot messages, the sim time acted on as one 8-byte datagram; at the end a
+    "done" time, so that the plant does not wait for a companion that has finished."""
+
+    DONE_US = 2**62
+
+    def __init__(self, address: tuple[str, int]) -> None:
+        self.address = address
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._last = -1
+
+    def report(self, t_us: int) -> None:
+        if t_us != self._last:
+            self._last = t_us
+            with contextlib.suppress(OSError):  # the plant not listening (yet): it gates later
+                self.sock.sendto(struct.pack("<q", int(t_us)), self.address)
+
+    def done(self) -> None:
+        with contextlib.suppress(OSError):
+            self.sock.sendto(struct.pack("<q", self.DONE_US), self.address)
+        self.sock.close()
+
+
 def _run(
     node: OffboardNode,
     link: Link,
@@ -769,6 +812,7 @@ def _run(
     silence_timeout: float,
     cost: list[float],
     mocap_link: Link | None = None,
+    clock: SimClockReport | None = None,
 ) -> int:
     """The receive loop. Wall clock only here: the silence timeouts, the step-cost figure, and
     the keep-alive (MAVSDK's habit): when no IMU sample arrived for KEEPALIVE_S, the last
@@ -795,6 +839,8 @@ def _run(
             node.dispatcher.dispatch(msgs)
             if node.steps == n0 + 1:
                 cost.append(wall_clock() - t0)
+            if clock is not None:
+                clock.report(node.t_us)
         if node.steps != steps:
             steps = node.steps
             last_step = now

@@ -1,0 +1,73 @@
+"""The plant's lockstep with a companion outside the firmware's loop (sim/companion_gate.py):
+real loopback datagrams, a stand-in for the plant's clock."""
+
+from __future__ import annotations
+
+import socket
+import struct
+import threading
+
+import pytest
+
+from sim.companion_gate import DONE_US, CompanionGate
+from udt_sitl.offboard import SimClockReport
+
+
+class _Clock:
+    def __init__(self) -> None:
+        self.time_us = 0
+
+
+@pytest.fixture
+def gate():
+    g = CompanionGate(40_000, timeout_s=5.0)  # 5 s: a bound on a loopback datagram, not a delay
+    yield g
+    g.close()
+
+
+def _tick(gate: CompanionGate, clock: _Clock, t_us: int) -> None:
+    clock.time_us = t_us
+    gate(clock)  # type: ignore[arg-type]
+
+
+def test_no_gate_before_the_companion_reports(gate: CompanionGate) -> None:
+    clock = _Clock()
+    for t in range(0, 1_000_000, 4000):
+        _tick(gate, clock, t)
+    assert gate.waits == 0 and gate.t_companion_us is None
+
+
+def test_the_plant_waits_while_more_than_the_lag_ahead(gate: CompanionGate) -> None:
+    report = SimClockReport(("127.0.0.1", gate.port))
+    clock = _Clock()
+    report.report(100_000)
+    _tick(gate, clock, 140_000)  # 40 ms ahead: within the bound, no wait
+    assert gate.waits == 0 and gate.t_companion_us == 100_000
+    # 44 ms ahead: the tick waits until the companion reports 104 ms (from another thread,
+    # after the gate has started waiting: it cannot have read it before)
+    timer = threading.Timer(0.05, report.report, args=(104_000,))
+    timer.start()
+    _tick(gate, clock, 144_000)
+    timer.join()
+    assert gate.waits == 1 and gate.timeouts == 0 and gate.t_companion_us == 104_000
+    report.done()
+    _tick(gate, clock, 10_000_000)
+    assert not gate.enabled and gate.t_companion_us == DONE_US
+
+
+def test_a_silent_companion_stops_the_gate_after_the_timeout() -> None:
+    g = CompanionGate(40_000, timeout_s=0.2)
+    try:
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        tx.sendto(struct.pack("<q", 0), ("127.0.0.1", g.port))
+        tx.sendto(b"\x00" * 3, ("127.0.0.1", g.port))  # not a time: counted, dropped
+        tx.close()
+        clock = _Clock()
+        for t in range(0, 40_001, 4000):
+            _tick(g, clock, t)
+        assert g.waits == 0
+        _tick(g, clock, 44_000)  # the companion died: one wait of 0.2 s, then no more gating
+        _tick(g, clock, 48_000)
+        assert (g.waits, g.timeouts, g.enabled, g.malformed) == (1, 1, False, 1)
+    finally:
+        g.close()
