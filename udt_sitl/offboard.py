@@ -98,6 +98,9 @@ def _msg_id(name: str) -> int:
 #: How often an unanswered parameter is asked for again, and how long before it counts as
 #: missing (sim time: a firmware that lacks the name answers nothing, PX4 and ArduPilot alike).
 PARAM_RETRY_US = 1_000_000
+#: The largest forward step of a mocap stream's time stamps that is still taken (a 1 s gap is
+#: a stream stalled far beyond any EKF's patience; a bigger jump is a clock gone wrong)
+MOCAP_MAX_GAP_US = 1_000_000
 #: SET_GPS_GLOBAL_ORIGIN is sent again this often until the autopilot has a local position
 ORIGIN_RETRY_US = 1_000_000
 PARAM_TIMEOUT_US = 20_000_000
@@ -205,6 +208,7 @@ class OffboardNode:
         self.mocap_forwarded = 0
         self.mocap_dropped = 0
         self._t_origin_us = -(10**12)
+        self._mocap_t_us: int | None = None
         self.est: WrenchEstimate | None = None
         self.est_h: WrenchEstimate | None = None
         self.estimate_ok = True
@@ -564,7 +568,8 @@ class OffboardNode:
     def forward_mocap(self, msgs: Sequence[Any]) -> None:
         """The lab's pose stream (ODOMETRY datagrams on ``--mocap``) to the autopilot, as its
         estimator fuses it (``Dialect.external_pose``), once the autopilot has been heard.
-        Anything else on that port, or a pose that is not finite, is counted and dropped."""
+        Anything else on that port, a pose that is not finite, or a time stamp that does not
+        move forward by at most MOCAP_MAX_GAP_US, is counted and dropped."""
         out = []
         for m in msgs:
             if m.get_type() != "ODOMETRY" or not all(
@@ -572,6 +577,14 @@ class OffboardNode:
             ):
                 self.mocap_dropped += 1
                 continue
+            last = self._mocap_t_us
+            t = int(m.time_usec)
+            if last is not None and not 0 < t - last <= MOCAP_MAX_GAP_US:
+                # a stream's time only moves forward, by its period: a stale, repeated or
+                # far-future sample (a forged one) is not the lab's latest pose
+                self.mocap_dropped += 1
+                continue
+            self._mocap_t_us = t
             if self.heartbeats == 0:
                 continue  # no autopilot to send to yet (a udpin link has no peer address)
             out.append(self.d.external_pose(m))

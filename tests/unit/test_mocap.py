@@ -33,9 +33,9 @@ def wire() -> Iterator[Link]:
     link.close()
 
 
-def _odometry(estimator_type: int = 6, x: float = 1.5) -> Any:
+def _odometry(estimator_type: int = 6, x: float = 1.5, t_us: int = 123_456_789) -> Any:
     return mavlink2.MAVLink_odometry_message(
-        123_456_789, 1, 12, x, -0.25, -1.2, [0.9, 0.1, -0.2, 0.3],
+        t_us, 1, 12, x, -0.25, -1.2, [0.9, 0.1, -0.2, 0.3],
         0.1, 0.2, 0.3, 0.01, 0.02, 0.03,
         [1e-6] + [0.0] * 20, [math.nan] + [0.0] * 20, 0, estimator_type, 100,
     )  # fmt: skip
@@ -104,13 +104,25 @@ def test_the_companion_forwards_poses_and_drops_what_is_not_one() -> None:
     s = load_case(3).override(MOCAP)
     link = _Recorder()
     node = OffboardNode(s, plan_mission(s), link, Px4Dialect(), "px4")  # type: ignore[arg-type]
-    node.forward_mocap([_odometry()])
+    node.forward_mocap([_odometry(t_us=123_456_789 - 20_000)])
     assert link.sent == [] and node.mocap_forwarded == 0  # no autopilot heard yet
     node.heartbeats = 1
     hb = mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)
-    node.forward_mocap([_odometry(), _odometry(x=math.nan), hb, _odometry(x=2.0)])
-    assert [m.x for m in link.sent] == [1.5, 2.0]
-    assert node.mocap_forwarded == 2 and node.mocap_dropped == 2
+    t0 = 123_456_789
+    node.forward_mocap(
+        [
+            _odometry(t_us=t0),
+            _odometry(x=math.nan, t_us=t0 + 20_000),
+            hb,
+            _odometry(x=2.0, t_us=t0 + 20_000),
+            _odometry(x=9.0, t_us=t0 + 20_000),  # the same time again
+            _odometry(x=9.0, t_us=t0 + 10_000),  # backwards
+            _odometry(x=9.0, t_us=2**62),  # a forged far-future sample
+            _odometry(x=2.5, t_us=t0 + 40_000),  # the stream goes on
+        ]
+    )
+    assert [m.x for m in link.sent] == [1.5, 2.0, 2.5]
+    assert node.mocap_forwarded == 3 and node.mocap_dropped == 5
 
 
 def test_the_plant_streams_odometry_to_the_mocap_port() -> None:
