@@ -305,8 +305,9 @@ def test_bad_input_changes_nothing(run_dir: Path) -> None:
         comp.close()
         outs = stop(procs)
     for p in procs:
-        # terminate() gives -15; a crash would have shown up earlier as a non-None return code
-        assert p.returncode in (0, -15), outs
+        # terminate() gives -15 (143 from the plant, which leaves through its finally blocks);
+        # a crash would have shown up earlier as a non-None return code
+        assert p.returncode in (0, -15, 143), outs
     c = counters(run_dir)
     assert c["bad_crc"] >= 500 and c["malformed"] > 0, c
     errs = [
