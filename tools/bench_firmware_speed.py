@@ -8,7 +8,8 @@ For each autopilot and each speed in turn (ascending), every case runs paced on 
 (`udt-sitl run --realtime --speed X`: PX4_SIM_SPEED_FACTOR for PX4, `--speedup` for
 ArduPilot; the companion on the autopilot's clock) and is held to udt_sitl.summary.BOUNDS. A
 speed counts when every case meets them; the highest such speed below the first failing one is
-reported. PX4 also runs once in full lockstep (unpaced), the way the launcher runs it without
+reported, with the rate the machine reached (the slowest case's rtf_running). The search stops
+where a case ran under 80 % of the speed asked: beyond it the machine gives no more. PX4 also runs once in full lockstep (unpaced), the way the launcher runs it without
 --realtime: its figure is the rate the machine reached, not a speed asked for.
 
 A benchmark, not a test: the figures belong to the machine and its load (the README and
@@ -30,6 +31,8 @@ from udt_sitl.summary import bound_failures
 ENV = {"px4": "PX4_SITL_BIN", "ardupilot": "ARDUPILOT_SITL_BIN"}
 #: sim time a run may take (boot, ArduPilot's ~40 s GPS / EKF3 start-up, the mission)
 DURATION_S = 150.0
+#: a speed is beyond the machine when a case ran at less than this fraction of it
+SATURATED = 0.8
 
 
 def one(autopilot: str, case: int, speed: float | None, out: Path) -> dict:
@@ -72,6 +75,7 @@ def main() -> int:
     out = Path(a.out)
     rows: list[dict] = []
     best: dict[str, float | None] = {}
+    reached: dict[str, float] = {}
     for ap in a.autopilot:
         if not os.environ.get(ENV[ap]):
             print(f"bench_firmware_speed: {ENV[ap]} not set, {ap} skipped", file=sys.stderr)
@@ -90,8 +94,12 @@ def main() -> int:
             if not all(r["ok"] for r in runs):
                 break
             best[ap] = x
+            got = min(r["rtf_running"] or 0.0 for r in runs)
+            reached[ap] = max(reached.get(ap, 0.0), got)
+            if got < SATURATED * x:
+                break  # the machine gives no more: a higher speed asked is the same run
     if a.json:
-        print(json.dumps({"best_speed": best, "runs": rows}, default=str))
+        print(json.dumps({"best_speed": best, "reached_rtf": reached, "runs": rows}, default=str))
     else:
         print(
             "| autopilot | case | speed asked | bounds | settle (s) | rtf running | rtf start to end |"
@@ -104,7 +112,10 @@ def main() -> int:
                 f"| {_f(r['settle_time_s'])} | {_f(r['rtf_running'])} | {_f(r['rtf'])} |"
             )
         for ap, x in best.items():
-            print(f"{ap}: highest speed within the bounds: {'none' if x is None else f'{x:g}x'}")
+            print(
+                f"{ap}: highest speed asked within the bounds: {'none' if x is None else f'{x:g}x'}"
+                f", reached {reached.get(ap, 0.0):.1f}x real time (the slowest case's rtf_running)"
+            )
     return 0
 
 

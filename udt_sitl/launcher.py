@@ -235,9 +235,10 @@ class Stack:
         self.offboard_port = 0
         #: the companion's motion-capture port (the plant sends the pose there), 0 = no mocap
         self.mocap_port = free_port(socket.SOCK_DGRAM) if scenario.sensors.mocap_rate_hz > 0 else 0
-        #: PX4 in full lockstep: the plant also keeps within two control periods of the
+        #: PX4 (in full lockstep, or paced: asked for more speed than the machine has, a paced
+        #: run is an unpaced one): the plant also keeps within two control periods of the
         #: companion's clock (sim/companion_gate.py); 0 = no gate
-        self.gate_port = free_port(socket.SOCK_DGRAM) if autopilot == "px4" and not realtime else 0
+        self.gate_port = free_port(socket.SOCK_DGRAM) if autopilot == "px4" else 0
         self.phase = "START"  # the companion's mission phase, from its records
         self.sitl: Px4Sitl | ArduPilotSitl | None = None
         self._claim: Claim | None = None
