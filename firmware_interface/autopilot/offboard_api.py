@@ -582,13 +582,17 @@ class OffboardServer:
         self.link.send(mav.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0))
 
     def _on_attitude_target(self, msg: Any) -> None:
-        if not self._for_us(msg):
+        if not self._for_us(msg) or not _attitude_target_finite(msg):
             self.setpoints_rejected += 1
             return
         self.ap.on_attitude_target(msg)
 
     def _on_position_target(self, msg: Any) -> None:
-        if not self._for_us(msg) or msg.coordinate_frame != mav.MAV_FRAME_LOCAL_NED:
+        if (
+            not self._for_us(msg)
+            or msg.coordinate_frame != mav.MAV_FRAME_LOCAL_NED
+            or not _position_target_finite(msg)
+        ):
             self.setpoints_rejected += 1
             return
         self.ap.on_position_target(msg)
@@ -687,3 +691,40 @@ def _param_id(raw: Any) -> str:
 
 def _i16(v: float) -> int:
     return max(-32768, min(32767, int(v)))
+
+
+#: ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET (common.xml bit 5; the pinned pymavlink lacks it)
+_THRUST_BODY_SET = 32
+
+
+def _attitude_target_finite(msg: Any) -> bool:
+    """Every field SET_ATTITUDE_TARGET's type_mask says is used is finite (NaN body rates had
+    become full-rate demands through the rate limit's min / max)."""
+    tm = msg.type_mask
+    vals: list[float] = []
+    if not tm & mav.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
+        vals += list(msg.q)
+    for bit, v in (
+        (mav.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE, msg.body_roll_rate),
+        (mav.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE, msg.body_pitch_rate),
+        (mav.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE, msg.body_yaw_rate),
+    ):
+        if not tm & bit:
+            vals.append(v)
+    if not tm & mav.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
+        if tm & _THRUST_BODY_SET:
+            vals += list(msg.thrust_body)
+        else:
+            vals.append(msg.thrust)
+    return all(math.isfinite(v) for v in vals)
+
+
+def _position_target_finite(msg: Any) -> bool:
+    """Every field SET_POSITION_TARGET_LOCAL_NED's type_mask says is used is finite (bits 0-8:
+    position, velocity, acceleration; 10 yaw, 11 yaw rate)."""
+    tm = msg.type_mask
+    fields = (
+        (0, msg.x), (1, msg.y), (2, msg.z), (3, msg.vx), (4, msg.vy), (5, msg.vz),
+        (6, msg.afx), (7, msg.afy), (8, msg.afz), (10, msg.yaw), (11, msg.yaw_rate),
+    )  # fmt: skip
+    return all(math.isfinite(v) for bit, v in fields if not tm & (1 << bit))
