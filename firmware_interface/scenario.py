@@ -860,9 +860,17 @@ def load_scenario(path: str | Path) -> Scenario:
     """Load a scenario TOML file. A file may name a base with ``base = "case3"``."""
     p = Path(path)
     try:
-        data = tomllib.loads(p.read_text())
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ScenarioError("scenario", str(p), "file not found") from None
+    except IsADirectoryError:
+        raise ScenarioError("scenario", str(p), "is a directory, not a TOML file") from None
+    except PermissionError:
+        raise ScenarioError("scenario", str(p), "not readable (permission denied)") from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError("scenario", str(p), f"not UTF-8 text (TOML is): {exc.reason}") from None
+    except OSError as exc:
+        raise ScenarioError("scenario", str(p), f"cannot be read: {exc.strerror}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError("scenario", str(p), f"not valid TOML: {exc}") from None
     return _with_base(data)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import fcntl
 import json
 import math
 import os
@@ -30,7 +31,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -559,6 +560,39 @@ class RunResult:
     lines: dict[str, list[str]] = field(default_factory=dict)
 
 
+#: the lock file of a run folder in use (flock: released when its run ends, or dies)
+RUN_LOCK = ".udt-sitl.lock"
+
+
+@contextlib.contextmanager
+def claim_run_folder(out: Path) -> Iterator[Path]:
+    """The run folder, made if missing and held (an exclusive flock on RUN_LOCK) for the run;
+    a LaunchError of one line when it is a file, cannot be made or written, or another run
+    holds it (a second run on it would have deleted the first one's records)."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise LaunchError(f"run folder {out}: a file is in the way, not a folder") from None
+    except PermissionError:
+        raise LaunchError(f"run folder {out}: cannot be made (permission denied)") from None
+    except OSError as exc:
+        raise LaunchError(f"run folder {out}: cannot be made ({exc.strerror})") from None
+    try:
+        fh = open(out / RUN_LOCK, "a")  # noqa: SIM115 (held open for the whole run)
+    except OSError as exc:
+        raise LaunchError(f"run folder {out}: not writable ({exc.strerror})") from None
+    try:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise LaunchError(
+                f"run folder {out}: another run is using it (give another --out)"
+            ) from None
+        yield out
+    finally:
+        fh.close()
+
+
 def run(
     scenario: Scenario,
     out_dir: str | Path,
@@ -597,7 +631,37 @@ def run(
             "(the autopilot gives up on a dead companion before the plant gives up on the autopilot)",
         )
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    with claim_run_folder(out):  # refused with one line when it is in use or not writable
+        return _run_claimed(
+            scenario, out, pose, t_wall0, autopilot=autopilot, realtime=realtime, speed=speed,
+            spawn=spawn, record=record, echo=echo, progress=progress,
+            wall_timeout_s=wall_timeout_s, during=during, offboard_via=offboard_via,
+            until=until, lockstep=lockstep, pin_cpus=pin_cpus, idle_pump=idle_pump,
+        )  # fmt: skip
+
+
+def _run_claimed(
+    scenario: Scenario,
+    out: Path,
+    pose: model.Pose,
+    t_wall0: float,
+    *,
+    autopilot: str,
+    realtime: bool,
+    speed: float,
+    spawn: bool,
+    record: bool,
+    echo: Callable[[str], None] | None,
+    progress: Callable[[str], None] | None,
+    wall_timeout_s: float | None,
+    during: Callable[[Stack], None] | None,
+    offboard_via: Callable[[int], int] | None,
+    until: str,
+    lockstep: str,
+    pin_cpus: bool,
+    idle_pump: bool | None,
+) -> RunResult:
+    """The run once its folder is claimed (``run``)."""
     rrd = out / "recording.rrd"
     recorder = None
     stack = Stack(
