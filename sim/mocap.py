@@ -17,6 +17,8 @@ from __future__ import annotations
 import math
 import socket
 
+from pymavlink.dialects.v20 import common as mav
+
 from firmware_interface.px4_sim import MavlinkPacker
 from sim.plant import Plant
 
@@ -24,9 +26,9 @@ from sim.plant import Plant
 #: (MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY, the closest standard one).
 MOCAP_SYSID = 250
 MOCAP_COMPID = 197
-MAV_FRAME_LOCAL_NED = 1
-MAV_FRAME_BODY_FRD = 12
-MAV_ESTIMATOR_TYPE_MOCAP = 6
+MAV_FRAME_LOCAL_NED = mav.MAV_FRAME_LOCAL_NED
+MAV_FRAME_BODY_FRD = mav.MAV_FRAME_BODY_FRD
+MAV_ESTIMATOR_TYPE_MOCAP = mav.MAV_ESTIMATOR_TYPE_MOCAP
 #: indices of the diagonal in a 21-element upper-triangular 6x6 covariance (row-major)
 _DIAG = (0, 6, 11, 15, 18, 20)
 
