@@ -98,6 +98,15 @@ def _msg_id(name: str) -> int:
 #: How often an unanswered parameter is asked for again, and how long before it counts as
 #: missing (sim time: a firmware that lacks the name answers nothing, PX4 and ArduPilot alike).
 PARAM_RETRY_US = 1_000_000
+#: The largest forward step of the autopilot's IMU time stamps taken as is (250 periods at
+#: 250 Hz: a longer silence is a lost link, which the heartbeat timeout handles); a sample
+#: further ahead counts only when IMU_RESYNC_SAMPLES in a row agree (a forged 2^62 had
+#: jumped the node's clock, and every real sample after it was "stale")
+IMU_MAX_STEP_US = 1_000_000
+IMU_RESYNC_SAMPLES = 5
+#: The keep-alive re-sends the last setpoint only this long (wall clock) after the last
+#: control step: past it the autopilot's own offboard-loss failsafe must be free to act
+KEEPALIVE_MAX_S = 3.0
 #: The largest forward step of a mocap stream's time stamps that is still taken (a 1 s gap is
 #: a stream stalled far beyond any EKF's patience; a bigger jump is a clock gone wrong)
 MOCAP_MAX_GAP_US = 1_000_000
@@ -207,6 +216,8 @@ class OffboardNode:
         self.keepalives = 0
         self.mocap_forwarded = 0
         self.mocap_dropped = 0
+        self.imu_jumps = 0  # IMU samples dropped for a forward jump of their time stamp
+        self._jump_run: list[int] = []
         self._t_origin_us = -(10**12)
         self._mocap_t_us: int | None = None
         self.est: WrenchEstimate | None = None
@@ -316,6 +327,8 @@ class OffboardNode:
         t_us = int(msg.time_usec) if hasattr(msg, "time_usec") else 1000 * int(msg.time_boot_ms)
         if t_us < self.t_us:
             return  # a stale or duplicated sample: one step per new IMU time
+        if self.imu_count and t_us - self.t_us > IMU_MAX_STEP_US and not self._resync(t_us):
+            return  # a forward jump (a forged sample) is not the autopilot's clock
         self.imu_count += 1
         self.t_us = t_us
         # Any fresh IMU sample proves the link as well as a heartbeat does; on a lossy radio
@@ -325,6 +338,23 @@ class OffboardNode:
             self._hb_pending = False
         acc, gyr = self.d.imu(msg)
         self.step(t_us, acc, gyr)
+
+    def _resync(self, t_us: int) -> bool:
+        """A sample more than IMU_MAX_STEP_US ahead of the clock is dropped and counted, unless
+        IMU_RESYNC_SAMPLES of them in a row agree on the new time (each within
+        IMU_MAX_STEP_US of the one before): then the autopilot's clock did move (a reboot, a
+        long outage) and the node follows it."""
+        self.imu_jumps += 1
+        run = self._jump_run
+        if run and 0 <= t_us - run[-1] <= IMU_MAX_STEP_US:
+            run.append(t_us)
+        else:
+            self._jump_run = run = [t_us]
+        if len(run) < IMU_RESYNC_SAMPLES:
+            return False
+        self._say(f"IMU clock moved from {self.t_us} to {t_us} us: following it")
+        self._jump_run = []
+        return True
 
     def step(self, t_us: int, accel_frd: Sequence[float], gyro_frd: Sequence[float]) -> None:
         q = self.q_ned_frd
@@ -616,6 +646,7 @@ class OffboardNode:
             ],
             "steps": self.steps,
             "keepalives": self.keepalives,
+            "imu_jumps_dropped": self.imu_jumps,
             "mocap_forwarded": self.mocap_forwarded,
             "mocap_dropped": self.mocap_dropped,
             "motor_messages": self.motor_messages,
@@ -832,7 +863,7 @@ def _run(
     setpoint is sent again, so PX4's offboard-loss timer (COM_OF_LOSS_T) never sees a gap while
     the mission runs, even if the IMU stream stalls."""
     last_rx = wall_clock()
-    last_step = last_rx
+    last_step = last_real_step = last_rx
     got_any = False
     mission = node.mission
     steps = node.steps
@@ -856,8 +887,12 @@ def _run(
                 clock.report(node.t_us)
         if node.steps != steps:
             steps = node.steps
-            last_step = now
-        elif now - last_step > KEEPALIVE_S and node.last_setpoint is not None:
+            last_step = last_real_step = now
+        elif (
+            now - last_step > KEEPALIVE_S
+            and now - last_real_step <= KEEPALIVE_MAX_S
+            and node.last_setpoint is not None
+        ):
             link.send(node.last_setpoint)
             node.keepalives += 1
             last_step = now

@@ -7,6 +7,7 @@ mission goes on, triggered by the mission phase the companion records (never by 
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import random
 import socket
@@ -268,3 +269,30 @@ def test_ctrl_c_stops_the_run_and_leaves_a_readable_recording(tmp_path: Path) ->
     assert (out / "recording.rrd").exists(), (err, sorted(x.name for x in out.iterdir()))
     ents = read_rrd_entities(out / "recording.rrd")
     assert "/world/body" in ents
+
+
+def test_a_forged_far_future_imu_sample_changes_nothing(tmp_path: Path) -> None:
+    # issue 13: one HIGHRES_IMU stamped 2^62 us, sent to the companion's port by a stranger,
+    # had jumped the companion's clock; every real sample after it was "stale" and the
+    # keep-alive flew the last setpoint to 1497 m. Now it is dropped and counted.
+    from pymavlink.dialects.v20 import common as mav
+
+    sent: dict[str, Any] = {}
+
+    def during(st: Stack) -> None:
+        if not sent and st.phase in PUSHING and st.offboard_port:
+            m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+            imu = mav.MAVLink_highres_imu_message(2**62, 0.0, 0.0, -9.8, *([0.0] * 10), 0x1FFF, 0)
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.sendto(imu.pack(m), ("127.0.0.1", st.offboard_port))
+            s.close()
+            sent["phase"] = st.phase
+
+    s = apply_overrides(load_case(3), duration_s=45.0)
+    res = run(s, tmp_path / "forged", during=during, record=False)
+    assert sent, "the forged sample was never sent"
+    sm = res.summary
+    assert sm["mission_ok"], sm
+    assert sm["sim_time_s"] < 45.0 + 1.0  # the plant's clock, not the forged one
+    comp = json.loads((tmp_path / "forged" / "companion.json").read_text())
+    assert comp["imu_jumps_dropped"] == 1, comp

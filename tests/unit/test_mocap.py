@@ -157,3 +157,28 @@ def test_the_plant_streams_odometry_to_the_mocap_port() -> None:
     assert (m.x, m.y, m.z) == pytest.approx((0.0, 0.0, -0.03), abs=5e-3)
     assert m.pose_covariance[0] == pytest.approx(s.sensors.mocap_noise_m**2, rel=1e-6)
     assert [t.time_usec for t in got] == sorted(t.time_usec for t in got)
+
+
+def test_the_companion_drops_a_forward_jump_of_the_imu_clock_unless_it_persists(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # (here beside the other stream checks of the node: its time-stamp guard on HIGHRES_IMU)
+    from udt_sitl import offboard
+
+    s = load_case(3)
+    node = OffboardNode(s, plan_mission(s), _Recorder(), Px4Dialect(), "px4")  # type: ignore[arg-type]
+    stepped: list[int] = []
+    monkeypatch.setattr(node, "step", lambda t, a, g: stepped.append(t))
+
+    def imu(t_us: int) -> Any:
+        return mavlink2.MAVLink_highres_imu_message(t_us, 0, 0, -9.8, *([0.0] * 10), 0x1FFF, 0)
+
+    for t in (1_000_000, 1_004_000, 2**62, 1_008_000):  # one forged sample among real ones
+        node._on_imu(imu(t))
+    assert stepped == [1_000_000, 1_004_000, 1_008_000] and node.imu_jumps == 1
+    # a real clock move (the autopilot rebooted, a long outage): followed after
+    # IMU_RESYNC_SAMPLES consistent samples
+    later = [60_000_000 + 4000 * k for k in range(offboard.IMU_RESYNC_SAMPLES + 2)]
+    for t in later:
+        node._on_imu(imu(t))
+    assert stepped[3:] == later[offboard.IMU_RESYNC_SAMPLES - 1 :]
