@@ -21,7 +21,7 @@ about the body CoG, world NED, N m. Both from the Kalman observer.
 Exit status: 0 iff the mission reached DONE; 2 with one line on stderr when the scenario or the
 requested pose is refused before anything flies; 1 otherwise (aborted, link silent).
 
-Base install only: pymavlink, numpy, scipy, filterpy. Nothing here (or in what it imports)
+Base install only: pymavlink, numpy, scipy, filterpy, pyserial. Nothing here (or in what it imports)
 imports PyBullet or Rerun. The wall clock is read only by the CLI loop (link silence timeouts
 and the per-step cost figure), never by the estimation or control code.
 """
