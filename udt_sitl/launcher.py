@@ -25,6 +25,7 @@ import math
 import os
 import queue
 import re
+import secrets
 import signal
 import socket
 import subprocess
@@ -198,6 +199,7 @@ class Stack:
         extra_env: dict[str, str] | None = None,
         lockstep: str = "pipelined",
         pin_cpus: bool = True,
+        signing: bool = True,
     ) -> None:
         if autopilot not in ("sim", "px4", "ardupilot"):
             raise LaunchError(f"unsupported autopilot {autopilot!r}: sim, px4 or ardupilot")
@@ -234,8 +236,18 @@ class Stack:
         self.scenario_file.write_text(scenario_toml(scenario))
         self.sim_port = 0
         self.offboard_port = 0
+        self.gcs_port = 0  # udt-autopilot's GCS link sends there (0 before it starts)
         #: the companion's motion-capture port (the plant sends the pose there), 0 = no mocap
         self.mocap_port = free_port(socket.SOCK_DGRAM) if scenario.sensors.mocap_rate_hz > 0 else 0
+        #: MAVLink 2 signing of the companion <-> udt-autopilot link (on unless signing=False):
+        #: a key made for this run and kept in its folder (owner-only); real PX4 / ArduPilot
+        #: SITL are not signed (README)
+        self.signing_key: Path | None = None
+        if signing and autopilot == "sim":
+            self.signing_key = self.out / "signing.key"
+            fd = os.open(self.signing_key, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+            with os.fdopen(fd, "w") as kf:
+                kf.write(secrets.token_hex(32) + "\n")
         #: PX4 (in full lockstep, or paced: asked for more speed than the machine has, a paced
         #: run is an unpaced one): the plant also keeps within two control periods of the
         #: companion's clock (sim/companion_gate.py); 0 = no gate
@@ -402,6 +414,8 @@ class Stack:
             argv += ["--mocap", f"udpin:127.0.0.1:{self.mocap_port}"]
         if self.gate_port:
             argv += ["--clock-to", f"127.0.0.1:{self.gate_port}"]
+        if self.signing_key is not None:
+            argv += ["--signing-key", str(self.signing_key)]
         if self.sitl is not None:
             # what the SITL was set up with, read back before arming (udt-offboard --expect-param)
             for k, v in self.sitl.params.items():
@@ -429,9 +443,12 @@ class Stack:
                 "--scenario",
                 str(self.scenario_file),
             ]
-            argv += ["--gcs", f"udpout:127.0.0.1:{free_port(socket.SOCK_DGRAM)}"]
+            self.gcs_port = free_port(socket.SOCK_DGRAM)
+            argv += ["--gcs", f"udpout:127.0.0.1:{self.gcs_port}"]
             if not self.realtime:
                 argv.append("--lockstep-companion")
+            if self.signing_key is not None:
+                argv += ["--signing-key", str(self.signing_key)]
             argv += ["--record-to", str(self.files["autopilot"])]
             self._spawn("autopilot", argv)
         elif self.autopilot == "px4":
@@ -611,6 +628,7 @@ def run(
     lockstep: str = "pipelined",
     pin_cpus: bool = True,
     idle_pump: bool | None = None,
+    signing: bool = True,
 ) -> RunResult:
     """One whole run; refuses an infeasible pose before anything starts (ModelError).
 
@@ -637,6 +655,7 @@ def run(
             spawn=spawn, record=record, echo=echo, progress=progress,
             wall_timeout_s=wall_timeout_s, during=during, offboard_via=offboard_via,
             until=until, lockstep=lockstep, pin_cpus=pin_cpus, idle_pump=idle_pump,
+            signing=signing,
         )  # fmt: skip
 
 
@@ -660,6 +679,7 @@ def _run_claimed(
     lockstep: str,
     pin_cpus: bool,
     idle_pump: bool | None,
+    signing: bool,
 ) -> RunResult:
     """The run once its folder is claimed (``run``)."""
     rrd = out / "recording.rrd"
@@ -674,6 +694,7 @@ def _run_claimed(
         offboard_via=offboard_via,
         lockstep=lockstep,
         pin_cpus=pin_cpus,
+        signing=signing,
     )
     tails = {k: Tail(p) for k, p in stack.files.items()}
     records: list[dict[str, Any]] = []
@@ -789,6 +810,7 @@ def _run_claimed(
         summary["rtf_running"] = summary["sim_time_s"] / running if running > 0 else float("nan")
     summary["returncodes"] = codes
     summary["lockstep"] = "realtime" if realtime else stack.lockstep
+    summary["signed"] = stack.signing_key is not None
     summary["cpus"] = stack.cpus
     summary["force_model_n"] = float(pose.force_n)
     (out / "summary.json").write_text(json.dumps(json_safe(summary), indent=2) + "\n")
@@ -894,6 +916,12 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--no-record", action="store_true", help="no Rerun recording")
     p.add_argument(
+        "--no-signing",
+        action="store_true",
+        help="no MAVLink 2 signing on the companion <-> simulated autopilot link (on by default, "
+        "a key per run in the run folder)",
+    )
+    p.add_argument(
         "--verbose", action="store_true", help="echo every line the three programs print"
     )
 
@@ -970,6 +998,7 @@ def _run_args(s: Scenario, out: Path, args: argparse.Namespace) -> RunResult:
         speed=args.speed,
         spawn=args.spawn,
         record=not args.no_record,
+        signing=not getattr(args, "no_signing", False),
         lockstep=getattr(args, "lockstep", "pipelined"),
         pin_cpus=not getattr(args, "no_pin", False),
         echo=(lambda line: print(line, file=sys.stderr)) if args.verbose else None,
@@ -1002,6 +1031,7 @@ def demo(args: argparse.Namespace) -> int:
         realtime=False,
         speed=1.0,
         no_record=False,
+        no_signing=False,
         verbose=False,
     )
     rc = run_from_args(ns)

@@ -92,6 +92,8 @@ CONTACT_ROLL_TIMEOUT_US = 4_000_000  # ... or after this long in CONTACT
 JOINT_TOL_RAD = math.radians(2.0)
 JOINT_SETTLE_US = 1_000_000  # let the vehicle settle after the joint moved, before calibrating
 JOINT_NO_FEEDBACK_US = 4_000_000  # without ARM_JOINT telemetry, assume the joint got there
+#: An autopilot STATUSTEXT this recent goes into an abort line
+STATUS_RECENT_US = 2_000_000
 RETRY_US = 1_000_000  # re-send a mode / arm / disarm / joint request this often
 JOINT_STEP_US = 100_000  # while SET_JOINT ramps the joint, a new command this often
 POS_TOL_M = 0.08
@@ -291,6 +293,11 @@ class Telemetry:
     params_error: str = ""
     #: what ARM is waiting for (the abort line of its timeout says it)
     waiting_for: str = ""
+    #: the autopilot's mode by name, and its last STATUSTEXT (for the abort line of a disarm or
+    #: mode change the companion did not ask for)
+    mode: str = ""
+    last_status: str = ""
+    last_status_t_us: int = -1
 
 
 @dataclass(slots=True)
@@ -409,6 +416,13 @@ class Mission:
     def _abort(self, tel: Telemetry, why: str) -> None:
         if self.aborted or self.done:
             return
+        if tel.last_status and 0 <= tel.t_us - tel.last_status_t_us <= STATUS_RECENT_US:
+            # what the autopilot said just before (a stranger's command, a failsafe): its
+            # HEARTBEAT, at 1 Hz, tells of a mode change long after the vehicle has reacted
+            why += (
+                f"; {(tel.t_us - tel.last_status_t_us) * 1e-6:.2f} s before, the autopilot "
+                f"said: {tel.last_status!r}"
+            )
         self.aborted = True
         self.abort_reason = why
         if self.phase in PRE_FLIGHT or not tel.armed:
@@ -649,6 +663,16 @@ class Mission:
             self._abort(tel, "link lost: no autopilot heartbeat within the timeout (sim time)")
             return
         if self.phase in PRE_FLIGHT:
+            return
+        if self.phase not in (Phase.LAND, Phase.DISARM) and (not tel.armed or not tel.mode_ok):
+            # in flight the companion asked for neither: another system's command (unsigned
+            # links obey anyone), a pilot taking over, or the autopilot's own failsafe
+            what = "disarmed" if not tel.armed else f"left its offboard mode for {tel.mode or '?'}"
+            self._abort(
+                tel,
+                f"the autopilot {what} at {tel.t_us * 1e-6:.2f} s in {self.phase.value} without "
+                "the companion asking (another system's command or its failsafe)",
+            )
             return
         if not tel.estimate_ok or not math.isfinite(tel.force_n):
             self._abort(tel, "wrench estimate diverged (non-finite or beyond any physical value)")

@@ -216,6 +216,8 @@ class OffboardNode:
         self.keepalives = 0
         self.mocap_forwarded = 0
         self.mocap_dropped = 0
+        self.last_status = ""  # the autopilot's last STATUSTEXT, at the sim time it came
+        self.last_status_t_us = -1
         self.imu_jumps = 0  # IMU samples dropped for a forward jump of their time stamp
         self._jump_run: list[int] = []
         self._t_origin_us = -(10**12)
@@ -318,6 +320,8 @@ class OffboardNode:
         text = msg.text.decode("ascii", "replace") if isinstance(msg.text, bytes) else str(msg.text)
         text = text.rstrip(chr(0))
         self._say(f"autopilot: {text}")
+        self.last_status = text
+        self.last_status_t_us = self.t_us
         # at the sim time of the last IMU sample (STATUSTEXT has no time stamp)
         self.tap.text(self.t_us, "companion/statustext", text, severity=int(msg.severity))
 
@@ -392,6 +396,9 @@ class OffboardNode:
             R,
             armed=self.armed,
             mode_ok=self.mode == self.d.offboard_mode,
+            mode=self.mode,
+            last_status=self.last_status,
+            last_status_t_us=self.last_status_t_us,
             link_ok=not self.hb.lost(t_us),
             heartbeat_seen=self.hb.seen,
             position_seen=self.position_seen,
@@ -807,6 +814,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             clock.done()
         if args.summary_out is not None:
             summ = node.summary()
+            summ["link"] = link.counters.as_dict()  # what arrived, and what was dropped and why
             if step_cost:
                 # Wall time of dispatch + step + send (includes preemption by the other programs
                 # of a lockstep run), and the process CPU time per step (receive, parse, step, send).

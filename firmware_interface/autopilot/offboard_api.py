@@ -537,7 +537,10 @@ class OffboardServer:
             if p[0] > 0.5:
                 ok, why = ap.cmd_arm(force)
             else:
+                was_armed = c.armed
                 ok, why = c.disarm(t, force)
+                if ok and was_armed:
+                    self._announce(f"Disarmed by command of {self._who(msg)}")
             result = ACCEPTED if ok else TEMP_REJECTED
             if not ok:
                 self._status(why, mav.MAV_SEVERITY_CRITICAL)
@@ -546,10 +549,13 @@ class OffboardServer:
             if mode is None:
                 result = UNSUPPORTED
             else:
+                before = c.mode
                 ok, why = ap.cmd_set_mode(mode)
                 result = ACCEPTED if ok else DENIED
                 if not ok:
                     self._status(why, mav.MAV_SEVERITY_CRITICAL)
+                elif c.mode != before:
+                    self._announce(f"Mode {c.mode.name} by command of {self._who(msg)}")
         elif command == mav.MAV_CMD_NAV_LAND:
             ok, _ = ap.cmd_set_mode(cmdr.LAND)
             result = ACCEPTED if ok else DENIED
@@ -581,6 +587,17 @@ class OffboardServer:
         self._ack(msg, command, result)
         if after is not None:
             self.link.send(after)
+
+    @staticmethod
+    def _who(msg: Any) -> str:
+        return f"system {msg.get_srcSystem()}/{msg.get_srcComponent()}"
+
+    def _announce(self, text: str) -> None:
+        """A STATUSTEXT on every link (a command on the GCS link is news to the companion)."""
+        for srv in self.ap.servers:
+            srv.pending.append(
+                mav.MAVLink_statustext_message(mav.MAV_SEVERITY_NOTICE, text.encode()[:50], 0, 0)
+            )
 
     def _status(self, text: str, severity: int) -> None:
         self.link.send(mav.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0))

@@ -271,7 +271,8 @@ def test_ctrl_c_stops_the_run_and_leaves_a_readable_recording(tmp_path: Path) ->
     assert "/world/body" in ents
 
 
-def test_a_forged_far_future_imu_sample_changes_nothing(tmp_path: Path) -> None:
+@pytest.mark.parametrize("signing", [False, True], ids=["unsigned", "signed"])
+def test_a_forged_far_future_imu_sample_changes_nothing(tmp_path: Path, signing: bool) -> None:
     # issue 13: one HIGHRES_IMU stamped 2^62 us, sent to the companion's port by a stranger,
     # had jumped the companion's clock; every real sample after it was "stale" and the
     # keep-alive flew the last setpoint to 1497 m. Now it is dropped and counted.
@@ -289,10 +290,60 @@ def test_a_forged_far_future_imu_sample_changes_nothing(tmp_path: Path) -> None:
             sent["phase"] = st.phase
 
     s = apply_overrides(load_case(3), duration_s=45.0)
-    res = run(s, tmp_path / "forged", during=during, record=False)
+    res = run(s, tmp_path / "forged", during=during, record=False, signing=signing)
     assert sent, "the forged sample was never sent"
     sm = res.summary
-    assert sm["mission_ok"], sm
+    assert sm["mission_ok"] and sm["signed"] is signing, sm
     assert sm["sim_time_s"] < 45.0 + 1.0  # the plant's clock, not the forged one
     comp = json.loads((tmp_path / "forged" / "companion.json").read_text())
-    assert comp["imu_jumps_dropped"] == 1, comp
+    if signing:
+        # signed (the default): the stranger's unsigned frame never reaches the node
+        assert comp["link"]["unsigned_rejected"] >= 1 and comp["imu_jumps_dropped"] == 0, comp
+    else:
+        # unsigned: the node's clock guard drops it
+        assert comp["imu_jumps_dropped"] == 1, comp
+
+
+@pytest.mark.parametrize("signing", [False, True], ids=["unsigned", "signed"])
+def test_a_strangers_mode_change_is_named_or_refused(tmp_path: Path, signing: bool) -> None:
+    # issue 13: system 77 sent DO_SET_MODE AUTO.LAND during HOLD. Unsigned, the autopilot obeys
+    # (as PX4 does) and the companion's abort line now says who changed the mode; signed (the
+    # default), the unsigned command is refused and the mission ends DONE.
+    from pymavlink.dialects.v20 import common as mav
+
+    sent: dict[str, Any] = {}
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.setblocking(False)
+
+    def during(st: Stack) -> None:
+        if "bound" not in sent and st.gcs_port:
+            sock.bind(("127.0.0.1", st.gcs_port))  # the GCS the autopilot streams to
+            sent["bound"] = True
+        if "cmd" in sent or st.phase not in PUSHING:
+            return
+        try:
+            _, peer = sock.recvfrom(65536)  # the autopilot's own address
+        except BlockingIOError:
+            return
+        m = mav.MAVLink(None, srcSystem=77, srcComponent=1)
+        cmd = mav.MAVLink_command_long_message(
+            1, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1, 4, 6, 0, 0, 0, 0
+        )
+        sock.sendto(cmd.pack(m), peer)
+        sent["cmd"] = st.phase
+
+    s = apply_overrides(load_case(3), duration_s=45.0)
+    try:
+        res = run(s, tmp_path / "stranger", during=during, record=False, signing=signing)
+    finally:
+        sock.close()
+    assert "cmd" in sent, sent
+    comp = json.loads((tmp_path / "stranger" / "companion.json").read_text())
+    if signing:
+        assert res.summary["mission_ok"], comp["abort_reason"]
+    else:
+        assert not res.summary["mission_ok"]
+        why = comp["abort_reason"]
+        # the contact is lost before the 1 Hz HEARTBEAT tells of the new mode; the abort line
+        # carries what the autopilot said just before
+        assert "Mode AUTO.LAND by command of system 77/1" in why, why

@@ -457,3 +457,20 @@ def test_set_joint_ramps_the_command_at_the_mission_rate() -> None:
 def test_a_bad_joint_rate_is_named_with_its_range() -> None:
     with pytest.raises(ScenarioError, match=r"mission\.joint_rate_dps.*1.*360"):
         load_case(5).override({"mission.joint_rate_dps": 0.0})
+
+
+def test_a_disarm_the_companion_did_not_ask_for_is_named() -> None:
+    # issue 13: a stranger's disarm in HOLD had read as "contact lost"; the abort line now says
+    # that the autopilot disarmed unasked, and what it said just before
+    s = load_case(3).override({**FRICTIONLESS})
+
+    def stranger(world: ToyWorld, tel: Telemetry, mission: Mission) -> None:
+        if mission.phase is Phase.HOLD and world.armed:
+            world.armed = False
+            tel.armed = False
+            tel.last_status, tel.last_status_t_us = "Disarmed by command of system 77/1", tel.t_us
+
+    mission, _, _, _ = fly(s, hook=stranger)
+    why = mission.abort_reason
+    assert mission.aborted and "the autopilot disarmed" in why and "in HOLD" in why, why
+    assert "without the companion asking" in why and "system 77/1" in why, why
