@@ -200,6 +200,7 @@ class Stack:
         lockstep: str = "pipelined",
         pin_cpus: bool = True,
         signing: bool = True,
+        gcs: str | None = None,
     ) -> None:
         if autopilot not in ("sim", "px4", "ardupilot"):
             raise LaunchError(f"unsupported autopilot {autopilot!r}: sim, px4 or ardupilot")
@@ -237,6 +238,8 @@ class Stack:
         self.sim_port = 0
         self.offboard_port = 0
         self.gcs_port = 0  # udt-autopilot's GCS link sends there (0 before it starts)
+        #: where udt-autopilot's GCS link goes (a ground station's udpout URL), else a free port
+        self.gcs_url = gcs
         #: the companion's motion-capture port (the plant sends the pose there), 0 = no mocap
         self.mocap_port = free_port(socket.SOCK_DGRAM) if scenario.sensors.mocap_rate_hz > 0 else 0
         #: MAVLink 2 signing of the companion <-> udt-autopilot link (on unless signing=False):
@@ -284,6 +287,18 @@ class Stack:
             ardupilot_sitl_params(s.arm.ardupilot_servo, s.sensors.position_source),
             speed=speed if speed is not None else 1.0,
         )
+
+    def gcs_description(self) -> str:
+        """Where a ground station (QGroundControl, MAVProxy) finds the autopilot."""
+        if isinstance(self.sitl, Px4Sitl):
+            return (
+                f"PX4's GCS link sends to udp 14550 (listens on {self.sitl.gcs_local_port}): "
+                "mavproxy.py --master=udpin:127.0.0.1:14550"
+            )
+        if isinstance(self.sitl, ArduPilotSitl):
+            return f"ArduPilot serves tcp:127.0.0.1:{self.sitl.gcs_port} (SERIAL1)"
+        key = f", signed with {self.signing_key}" if self.signing_key is not None else ""
+        return f"udt-autopilot's GCS link sends to {self.gcs_url}{key}"
 
     # -- start ----------------------------------------------------------------------------
     def start(self) -> None:
@@ -443,8 +458,12 @@ class Stack:
                 "--scenario",
                 str(self.scenario_file),
             ]
-            self.gcs_port = free_port(socket.SOCK_DGRAM)
-            argv += ["--gcs", f"udpout:127.0.0.1:{self.gcs_port}"]
+            if self.gcs_url is None:
+                self.gcs_port = free_port(socket.SOCK_DGRAM)
+                self.gcs_url = f"udpout:127.0.0.1:{self.gcs_port}"
+            else:
+                self.gcs_port = int(self.gcs_url.rsplit(":", 1)[1])
+            argv += ["--gcs", self.gcs_url]
             if not self.realtime:
                 argv.append("--lockstep-companion")
             if self.signing_key is not None:
@@ -577,6 +596,15 @@ class RunResult:
     lines: dict[str, list[str]] = field(default_factory=dict)
 
 
+def _gcs_url(text: str) -> str:
+    """``--gcs``: a ``udpout:HOST:PORT`` URL (argparse names it when it is not one)."""
+    kind, _, rest = text.partition(":")
+    host, _, port = rest.rpartition(":")
+    if kind != "udpout" or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise argparse.ArgumentTypeError(f"expected udpout:HOST:PORT, got {text!r}")
+    return text
+
+
 #: the lock file of a run folder in use (flock: released when its run ends, or dies)
 RUN_LOCK = ".udt-sitl.lock"
 
@@ -629,6 +657,7 @@ def run(
     pin_cpus: bool = True,
     idle_pump: bool | None = None,
     signing: bool = True,
+    gcs: str | None = None,
 ) -> RunResult:
     """One whole run; refuses an infeasible pose before anything starts (ModelError).
 
@@ -655,7 +684,7 @@ def run(
             spawn=spawn, record=record, echo=echo, progress=progress,
             wall_timeout_s=wall_timeout_s, during=during, offboard_via=offboard_via,
             until=until, lockstep=lockstep, pin_cpus=pin_cpus, idle_pump=idle_pump,
-            signing=signing,
+            signing=signing, gcs=gcs,
         )  # fmt: skip
 
 
@@ -680,6 +709,7 @@ def _run_claimed(
     pin_cpus: bool,
     idle_pump: bool | None,
     signing: bool,
+    gcs: str | None,
 ) -> RunResult:
     """The run once its folder is claimed (``run``)."""
     rrd = out / "recording.rrd"
@@ -695,6 +725,7 @@ def _run_claimed(
         lockstep=lockstep,
         pin_cpus=pin_cpus,
         signing=signing,
+        gcs=gcs,
     )
     tails = {k: Tail(p) for k, p in stack.files.items()}
     records: list[dict[str, Any]] = []
@@ -752,6 +783,8 @@ def _run_claimed(
 
     try:
         stack.start()
+        if progress is not None:
+            progress(f"ground station: {stack.gcs_description()}")
         limit = (
             wall_timeout_s
             if wall_timeout_s is not None
@@ -916,6 +949,15 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--no-record", action="store_true", help="no Rerun recording")
     p.add_argument(
+        "--gcs",
+        default=None,
+        metavar="udpout:HOST:PORT",
+        type=_gcs_url,
+        help="the simulated autopilot's GCS link goes here (QGroundControl and MAVProxy listen "
+        "on udpout:127.0.0.1:14550); default a free loopback port. Real PX4 SITL sends its own "
+        "to 14550 + N",
+    )
+    p.add_argument(
         "--no-signing",
         action="store_true",
         help="no MAVLink 2 signing on the companion <-> simulated autopilot link (on by default, "
@@ -999,6 +1041,7 @@ def _run_args(s: Scenario, out: Path, args: argparse.Namespace) -> RunResult:
         spawn=args.spawn,
         record=not args.no_record,
         signing=not getattr(args, "no_signing", False),
+        gcs=getattr(args, "gcs", None),
         lockstep=getattr(args, "lockstep", "pipelined"),
         pin_cpus=not getattr(args, "no_pin", False),
         echo=(lambda line: print(line, file=sys.stderr)) if args.verbose else None,

@@ -199,3 +199,38 @@ def test_cli_json_summary_keys(tmp_path: Path) -> None:
     # progress on the terminal: the phase, sim time and real-time factor
     assert "phase" in p.stderr and "rtf" in p.stderr
     assert math.isfinite(sm["rtf"]) and sm["rtf"] > 0
+
+
+def test_a_ground_station_on_the_gcs_port_sees_the_vehicle_go_offboard(tmp_path: Path) -> None:
+    # issue 16 item 2 (part): `udt-sitl run --gcs udpout:HOST:PORT` sends the autopilot's GCS
+    # link where the ground station listens; here a pymavlink one on a free port, the signed
+    # frames read without the key (pymavlink accepts a signature it cannot check)
+    import socket as _socket
+
+    from pymavlink import mavutil
+
+    from udt_sitl.launcher import free_port
+
+    port = free_port(_socket.SOCK_DGRAM)
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
+    modes: list[str] = []
+    lines: list[str] = []
+
+    def during(st: Any) -> None:
+        while (m := gcs.recv_match(type="HEARTBEAT", blocking=False)) is not None:
+            modes.append(mavutil.mode_string_v10(m))
+
+    try:
+        res = run(
+            load_case(3),
+            tmp_path / "gcs",
+            record=False,
+            gcs=f"udpout:127.0.0.1:{port}",
+            during=during,
+            progress=lines.append,
+        )
+    finally:
+        gcs.close()
+    assert res.summary["mission_ok"]
+    assert any(f"udpout:127.0.0.1:{port}" in ln for ln in lines), lines  # the port is named
+    assert "OFFBOARD" in modes, modes
