@@ -203,6 +203,12 @@ def parse_url(url: str) -> ParsedUrl:
     return ParsedUrl(kind, host, port)
 
 
+def udp_peer(text: str) -> tuple[str, int]:
+    """``HOST:PORT`` of a UDP peer to send to (``parse_url`` of ``udpout:HOST:PORT``)."""
+    u = parse_url(f"udpout:{text}")
+    return u.host, u.port
+
+
 # --------------------------------------------------------------------------------------------
 # transports: one class per medium behind a small interface (crazyflie-lib-python style)
 

@@ -22,6 +22,7 @@ import traceback
 
 import numpy as np
 
+from firmware_interface.link import LinkConfigError, udp_peer
 from firmware_interface.scenario import Scenario, ScenarioError, resolve
 from firmware_interface.tap import Tap
 
@@ -100,15 +101,11 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     mocap_to = None
     if args.mocap_to is not None:
-        host, sep, port = args.mocap_to.rpartition(":")
-        if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-            print(
-                f"udt-sim: --mocap-to {args.mocap_to!r}: expected HOST:PORT, port in [1, 65535]",
-                file=sys.stderr,
-                flush=True,
-            )
+        try:
+            mocap_to = udp_peer(args.mocap_to)
+        except LinkConfigError as exc:
+            print(f"udt-sim: --mocap-to: {exc}", file=sys.stderr, flush=True)
             return EXIT_USAGE
-        mocap_to = (host, int(port))
     # imported here so --help and scenario errors do not pay for PyBullet
     from sim.bridge import (
         ArduPilotBridge,

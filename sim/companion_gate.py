@@ -7,9 +7,8 @@ companion would do (a load-dependent run: on a busy 2-CPU machine the thrust fol
 setpoint 0.8 s late and the vehicle shot into the surface).
 
 The companion reports the sim time of the last autopilot sample it has acted on
-(``udt-offboard --clock-to HOST:PORT``): one UDP datagram per received batch, the time in
-microseconds as 8 bytes, little-endian, signed (docs/INTERFACES.md). This hook, after each
-plant tick, holds the plant while it is more than ``max_lag_us`` ahead of that time. It gates
+(``udt-offboard --clock-to HOST:PORT``; the wire format is firmware_interface/companion_clock.py).
+This hook, after each plant tick, holds the plant while it is more than ``max_lag_us`` ahead of that time. It gates
 only once the companion has reported, stops gating for good when the companion reports
 ``DONE_US`` (it is ending) or stays silent for ``timeout_s`` of wall time (it died: the plant
 runs on as before), and counts and drops any datagram that is not 8 bytes.
@@ -19,14 +18,12 @@ from __future__ import annotations
 
 import select
 import socket
-import struct
-import time
 
+from firmware_interface.companion_clock import DONE_US, TIME
+from sim.pacing import wall_s
 from sim.plant import Plant
 
-#: the companion's "I am ending: do not wait for me"
-DONE_US = 2**62
-_TIME = struct.Struct("<q")
+__all__ = ["DONE_US", "CompanionGate"]
 
 
 class CompanionGate:
@@ -46,21 +43,19 @@ class CompanionGate:
         self.timeouts = 0
         self.malformed = 0
 
-    def _drain(self) -> bool:
-        """Read every queued report; True if any valid one came."""
-        got = False
+    def _drain(self) -> None:
+        """Read every queued report (the latest time wins; malformed ones are counted)."""
         while True:
             try:
                 data = self.sock.recv(64)
             except (BlockingIOError, InterruptedError):
-                return got
-            if len(data) != _TIME.size:
+                return
+            if len(data) != TIME.size:
                 self.malformed += 1
                 continue
-            (t,) = _TIME.unpack(data)
+            (t,) = TIME.unpack(data)
             if self.t_companion_us is None or t > self.t_companion_us:
                 self.t_companion_us = t
-            got = True
 
     def __call__(self, plant: Plant) -> None:
         if not self.enabled:
@@ -73,12 +68,9 @@ class CompanionGate:
         if t_c is None or plant.time_us - t_c <= self.max_lag_us:
             return
         self.waits += 1
-        t0 = time.monotonic()  # wall clock: only the bound on waiting for a dead companion
-        while (
-            self.t_companion_us is not None
-            and plant.time_us - self.t_companion_us > self.max_lag_us
-        ):
-            left = self.timeout_s - (time.monotonic() - t0)
+        t0 = wall_s()  # wall clock: only the bound on waiting for a dead companion
+        while plant.time_us - t_c > self.max_lag_us:
+            left = self.timeout_s - (wall_s() - t0)
             if left <= 0.0:
                 self.timeouts += 1
                 self.enabled = False
@@ -86,9 +78,8 @@ class CompanionGate:
             ready, _, _ = select.select([self.sock], [], [], left)
             if ready:
                 self._drain()
-        self.wait_s += time.monotonic() - t0
-        if self.t_companion_us is not None and self.t_companion_us >= DONE_US:
-            self.enabled = False
+                t_c = self.t_companion_us or t_c  # only moves forward; DONE_US ends the wait
+        self.wait_s += wall_s() - t0
 
     def summary(self) -> str:
         return (

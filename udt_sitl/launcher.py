@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from firmware_interface import tap
+from firmware_interface.link import parse_url
 from firmware_interface.scenario import Scenario, ScenarioError, resolve, to_dict
 from udt_sitl import model
 from udt_sitl.sitl import (
@@ -462,7 +463,7 @@ class Stack:
                 self.gcs_port = free_port(socket.SOCK_DGRAM)
                 self.gcs_url = f"udpout:127.0.0.1:{self.gcs_port}"
             else:
-                self.gcs_port = int(self.gcs_url.rsplit(":", 1)[1])
+                self.gcs_port = parse_url(self.gcs_url).port
             argv += ["--gcs", self.gcs_url]
             if not self.realtime:
                 argv.append("--lockstep-companion")
@@ -598,9 +599,11 @@ class RunResult:
 
 def _gcs_url(text: str) -> str:
     """``--gcs``: a ``udpout:HOST:PORT`` URL (argparse names it when it is not one)."""
-    kind, _, rest = text.partition(":")
-    host, _, port = rest.rpartition(":")
-    if kind != "udpout" or not host or not port.isdigit() or not 0 < int(port) < 65536:
+    try:
+        ok = parse_url(text).kind == "udpout"
+    except ValueError:
+        ok = False
+    if not ok:
         raise argparse.ArgumentTypeError(f"expected udpout:HOST:PORT, got {text!r}")
     return text
 

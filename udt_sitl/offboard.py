@@ -29,12 +29,9 @@ and the per-step cost figure), never by the estimation or control code.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import os
-import socket
-import struct
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -44,8 +41,17 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from firmware_interface.companion_clock import ClockReport
 from firmware_interface.dialects import Dialect, DialectError, Target, get_dialect
-from firmware_interface.link import Dispatcher, HeartbeatMonitor, Link, LinkError, wall_clock
+from firmware_interface.link import (
+    Dispatcher,
+    HeartbeatMonitor,
+    Link,
+    LinkConfigError,
+    LinkError,
+    udp_peer,
+    wall_clock,
+)
 from firmware_interface.scenario import Scenario, ScenarioError, resolve
 from firmware_interface.signing import SigningConfig, SigningError, load_key
 from firmware_interface.tap import Tap
@@ -778,11 +784,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _refuse(f"cannot open {args.connect}: {exc}")
     clock = None
     if args.clock_to is not None:
-        host, sep, port = args.clock_to.rpartition(":")
-        if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        try:
+            clock = ClockReport(udp_peer(args.clock_to))
+        except LinkConfigError as exc:
             link.close()
-            return _refuse(f"--clock-to {args.clock_to!r}: expected HOST:PORT, port in [1, 65535]")
-        clock = SimClockReport((host, int(port)))
+            return _refuse(f"--clock-to: {exc}")
     mocap_link = None
     if args.mocap is not None:
         try:
@@ -833,30 +839,6 @@ def _no_yield() -> None:
     return None
 
 
-class SimClockReport:
-    """The companion's side of the plant's companion gate (sim/companion_gate.py): after each
-    batch of autopilot messages, the sim time acted on as one 8-byte datagram; at the end a
-    "done" time, so that the plant does not wait for a companion that has finished."""
-
-    DONE_US = 2**62
-
-    def __init__(self, address: tuple[str, int]) -> None:
-        self.address = address
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._last = -1
-
-    def report(self, t_us: int) -> None:
-        if t_us != self._last:
-            self._last = t_us
-            with contextlib.suppress(OSError):  # the plant not listening (yet): it gates later
-                self.sock.sendto(struct.pack("<q", int(t_us)), self.address)
-
-    def done(self) -> None:
-        with contextlib.suppress(OSError):
-            self.sock.sendto(struct.pack("<q", self.DONE_US), self.address)
-        self.sock.close()
-
-
 def _run(
     node: OffboardNode,
     link: Link,
@@ -864,7 +846,7 @@ def _run(
     silence_timeout: float,
     cost: list[float],
     mocap_link: Link | None = None,
-    clock: SimClockReport | None = None,
+    clock: ClockReport | None = None,
 ) -> int:
     """The receive loop. Wall clock only here: the silence timeouts, the step-cost figure, and
     the keep-alive (MAVSDK's habit): when no IMU sample arrived for KEEPALIVE_S, the last

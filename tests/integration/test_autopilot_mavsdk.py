@@ -8,6 +8,7 @@ Truth comes from the plant's record file (plant/truth/quat_w_b), never from the 
 
 from __future__ import annotations
 
+import contextlib
 import math
 import socket
 import subprocess
@@ -15,6 +16,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -95,17 +97,26 @@ def stack(tmp_path: Path) -> Iterator[tuple[Path, int]]:
                 p.kill()
 
 
+@contextlib.contextmanager
+def companion_mavsdk(port: int) -> Iterator[Any]:
+    """MAVSDK as a companion computer on the autopilot's offboard port: its first autopilot."""
+    m = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
+    try:
+        m.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = m.first_autopilot(WAIT_S)
+        assert system is not None, "MAVSDK found no autopilot (HEARTBEAT autopilot 12, compid 1)"
+        yield system
+    finally:
+        m.destroy()
+
+
 def test_mavsdk_usual_order_offboard_first_try(stack: tuple[Path, int]) -> None:
     """MAVSDK's usual order, as its examples do it: set_attitude once, arm, offboard.start().
     Real PX4 accepts it the first time (tests/system/test_real_px4_offboard.py): its OFFBOARD
     rule is only that the last setpoint is younger than COM_OF_LOSS_T (offboardCheck.cpp), and
     MAVSDK's set_attitude sends one at once and then keeps sending at 20 Hz."""
     _tmp, port = stack
-    m = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
-    try:
-        m.add_any_connection(f"udpin://127.0.0.1:{port}")
-        system = m.first_autopilot(WAIT_S)
-        assert system is not None, "MAVSDK found no autopilot (HEARTBEAT autopilot 12, compid 1)"
+    with companion_mavsdk(port) as system:
         action, offboard, tel = Action(system), Offboard(system), Telemetry(system)
         wait_until(lambda: tel.health().is_armable, "health: armable (SYS_STATUS / GPS_RAW_INT)")
         offboard.set_attitude(Attitude(0.0, 0.0, 0.0, HOVER_U * 1.12))
@@ -120,8 +131,6 @@ def test_mavsdk_usual_order_offboard_first_try(stack: tuple[Path, int]) -> None:
         wait_until(lambda: tel.position().relative_altitude_m > 0.5, "climb to 0.5 m")
         offboard.stop()  # MAVSDK switches to HOLD
         wait_until(lambda: tel.flight_mode() == FlightMode.HOLD, "HOLD after offboard stop")
-    finally:
-        m.destroy()
 
 
 def truth_ned_frd(tmp: Path) -> list[tuple[int, np.ndarray]]:
@@ -140,11 +149,7 @@ def angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
 
 def test_mavsdk_offboard_attitude_flight(stack: tuple[Path, int]) -> None:
     tmp, port = stack
-    m = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
-    try:
-        m.add_any_connection(f"udpin://127.0.0.1:{port}")
-        system = m.first_autopilot(WAIT_S)
-        assert system is not None, "MAVSDK found no autopilot (HEARTBEAT autopilot 12, compid 1)"
+    with companion_mavsdk(port) as system:
         action, offboard, tel, param = (
             Action(system),
             Offboard(system),
@@ -174,8 +179,6 @@ def test_mavsdk_offboard_attitude_flight(stack: tuple[Path, int]) -> None:
         wait_until(lambda: not tel.in_air(), "landed", 60.0)
         action.disarm()
         wait_until(lambda: not tel.armed(), "disarmed")
-    finally:
-        m.destroy()
     # Attitude truth over the hold: from 1 s after the roll command (transient of the ~9 rad/s
     # attitude loop and of the plant's real-time pacing) to its end.
     recs = [(t, R) for t, R in truth_ned_frd(tmp)]

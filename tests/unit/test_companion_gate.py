@@ -4,13 +4,12 @@ real loopback datagrams, a stand-in for the plant's clock."""
 from __future__ import annotations
 
 import socket
-import struct
 import threading
 
 import pytest
 
+from firmware_interface.companion_clock import TIME, ClockReport
 from sim.companion_gate import DONE_US, CompanionGate
-from udt_sitl.offboard import SimClockReport
 
 
 class _Clock:
@@ -38,7 +37,7 @@ def test_no_gate_before_the_companion_reports(gate: CompanionGate) -> None:
 
 
 def test_the_plant_waits_while_more_than_the_lag_ahead(gate: CompanionGate) -> None:
-    report = SimClockReport(("127.0.0.1", gate.port))
+    report = ClockReport(("127.0.0.1", gate.port))
     clock = _Clock()
     report.report(100_000)
     _tick(gate, clock, 140_000)  # 40 ms ahead: within the bound, no wait
@@ -59,7 +58,7 @@ def test_a_silent_companion_stops_the_gate_after_the_timeout() -> None:
     g = CompanionGate(40_000, timeout_s=0.2)
     try:
         tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        tx.sendto(struct.pack("<q", 0), ("127.0.0.1", g.port))
+        tx.sendto(TIME.pack(0), ("127.0.0.1", g.port))
         tx.sendto(b"\x00" * 3, ("127.0.0.1", g.port))  # not a time: counted, dropped
         tx.close()
         clock = _Clock()
