@@ -217,8 +217,9 @@ def test_a_ground_station_on_the_gcs_port_sees_the_vehicle_go_offboard(tmp_path:
     lines: list[str] = []
 
     def during(st: Any) -> None:
-        while (m := gcs.recv_match(type="HEARTBEAT", blocking=False)) is not None:
-            modes.append(mavutil.mode_string_v10(m))
+        while (m := gcs.recv_msg()) is not None:  # every message read, the heartbeats kept
+            if m.get_type() == "HEARTBEAT":
+                modes.append(mavutil.mode_string_v10(m))
 
     try:
         res = run(
