@@ -33,6 +33,10 @@ _S16 = struct.Struct("<HHI16H")
 _S32 = struct.Struct("<HHI32H")
 
 
+#: ArduPilot's slowest main loop (SCHED_LOOP_RATE's range starts at 50 Hz)
+MIN_FRAME_RATE_HZ = 50
+
+
 class MalformedPacketError(ValueError):
     """Bytes that are not an ArduPilot JSON-backend servo packet."""
 
@@ -59,8 +63,11 @@ def parse_servo_packet(data: bytes) -> ServoPacket:
             f"servo packet with magic {magic} must be {st.size} bytes, got {len(data)}"
         )
     v = st.unpack(data)
-    if v[1] == 0:
-        raise MalformedPacketError("servo packet with frame_rate 0")
+    if v[1] < MIN_FRAME_RATE_HZ:
+        # a frame advances the world 1 / frame_rate s: a slower rate is a jump in sim time
+        raise MalformedPacketError(
+            f"servo packet with frame_rate {v[1]} (at least {MIN_FRAME_RATE_HZ} Hz)"
+        )
     return ServoPacket(v[1], v[2], v[3:])
 
 

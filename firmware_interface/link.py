@@ -134,6 +134,7 @@ class LinkCounters:
     bytes_in: int = 0
     bytes_out: int = 0
     send_failed: int = 0  # sends with nowhere to go (udpin / tcpin before a peer appeared)
+    datagrams_dropped: int = 0  # UDP datagrams of which nothing was accepted
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -987,6 +988,12 @@ class Link:
     # -- properties -----------------------------------------------------------------------
 
     @property
+    def signed(self) -> bool:
+        """Signing is on: outgoing frames are signed, unsigned ones refused but for the few
+        types the signing config accepts (HEARTBEAT, RADIO_STATUS by default)."""
+        return self._key is not None
+
+    @property
     def connected(self) -> bool:
         """tcp: connected; tcpin: a client was accepted; udpin: a valid message arrived;
         udpout: always (it has a destination)."""
@@ -1151,6 +1158,8 @@ class Link:
                 c.bytes_in += len(data)
                 n_before = len(out)
                 self._parse(data, out, True)
+                if len(out) == n_before:
+                    c.datagrams_dropped += 1
                 # udpin replies follow the last sender of a valid message (junk cannot
                 # redirect them); with signing only a verified signature moves them, so an
                 # unsigned HEARTBEAT, accepted as such, cannot either.
@@ -1362,6 +1371,11 @@ class Dispatcher:
 
     def handler(self, msg_type: str) -> Handler | None:
         return self._handlers.get(msg_type.upper())
+
+    @property
+    def types(self) -> list[str]:
+        """The message types with a handler, sorted."""
+        return sorted(self._handlers)
 
     def dispatch(self, msgs: Iterable[Any]) -> None:
         handlers = self._handlers

@@ -449,6 +449,7 @@ class FrameParser:
         self.frames = 0
         self.bad_crc = 0
         self.garbage_bytes = 0
+        self.garbage_runs = 0  # stretches of bytes skipped between frames (one per resync)
         self.unknown_msgid = 0
 
     def feed(self, data: bytes) -> list[Frame]:
@@ -501,6 +502,7 @@ class FrameParser:
             elif status == _NOT_MAGIC:
                 j = _next_magic(buf, i + 1)
                 self.garbage_bytes += j - i
+                self.garbage_runs += 1
                 i = j
             elif status == _INCOMPLETE:
                 # A stray magic byte announcing a long frame must not stall a lockstep link
@@ -510,6 +512,7 @@ class FrameParser:
                 if j < 0:
                     break
                 self.garbage_bytes += j - i
+                self.garbage_runs += 1
                 i = j
             else:
                 if status == _BAD_CRC:

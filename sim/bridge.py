@@ -405,6 +405,8 @@ class Px4Counters:
     ticks: int = 0
     answers: int = 0
     stale_answers: int = 0
+    future_answers: int = 0  # stamped after the newest HIL_SENSOR sent: answers nothing
+    bad_controls: int = 0  # a non-finite motor or servo command: dropped
     heartbeats: int = 0
     commands: int = 0
     ignored: int = 0
@@ -469,8 +471,10 @@ class Px4Bridge:
         c, p = self.counters, self.parser
         return (
             f"ticks={c.ticks} answers={c.answers} stale_answers={c.stale_answers} "
+            f"future_answers={c.future_answers} bad_controls={c.bad_controls} "
             f"commands={c.commands} heartbeats={c.heartbeats} ignored={c.ignored} "
             f"frames_in={p.frames} bad_crc={p.bad_crc} garbage_bytes={p.garbage_bytes} "
+            f"garbage_runs={p.garbage_runs} "
             f"unknown_msgid={p.unknown_msgid}"
         )
 
@@ -619,15 +623,26 @@ class Px4Bridge:
         a = decode_hil_actuator_controls(fr.payload)
         t = a.time_usec
         # An answer to a HIL_SENSOR older than the one the next step uses (free-run backlog, or
-        # a second answer to the same tick) must not step the world again.
-        if self._first_sent_us <= t < self._expect_us or (t == self._applied_us and self._lockstep):
+        # a second answer to the same tick) must not step the world again; once in lockstep,
+        # neither may one stamped before any sample was sent.
+        if (t < self._expect_us and (self._lockstep or t >= self._first_sent_us)) or (
+            t == self._applied_us and self._lockstep
+        ):
             self.counters.stale_answers += 1
             return
-        self.counters.answers += 1
+        # PX4 stamps its answer with its lockstep clock, the newest HIL_SENSOR's time_usec: a
+        # later stamp answers a sample never sent (a forged or corrupted frame).
+        if t > self._last_sent_us:
+            self.counters.future_answers += 1
+            return
         c = a.controls
+        servo = c[self._channel]
+        if not math.isfinite(c[0] + c[1] + c[2] + c[3] + servo):
+            self.counters.bad_controls += 1
+            return
+        self.counters.answers += 1
         armed = a.mode & MODE_FLAG_SAFETY_ARMED
         c0, c1, c2, c3 = (c[0], c[1], c[2], c[3]) if armed else (0.0, 0.0, 0.0, 0.0)
-        servo = c[self._channel]
         if self.pipeline and self._lockstep and t > self._expect_us:
             # pipelined: the answer to the newest sample, ahead of the one the next step uses
             # (both can come in one read); kept until it is the one
@@ -669,6 +684,7 @@ class ArduPilotCounters:
     malformed: int = 0
     resets: int = 0
     missed_frames: int = 0
+    foreign: int = 0  # servo packets from another address than the controller's: dropped
 
 
 class ArduPilotBridge:
@@ -695,6 +711,8 @@ class ArduPilotBridge:
         self.counters = ArduPilotCounters()
         self._sock: socket.socket | None = None
         self._last_count: int | None = None
+        #: the address of the first valid servo packet: the controller for the plant's life
+        self._controller: tuple[str, int] | None = None
         self._last_reply: bytes | None = None
         self._dup_run = 0  # re-sends of the current frame seen so far
         self._carry = 0.0
@@ -705,7 +723,8 @@ class ArduPilotBridge:
         c = self.counters
         return (
             f"packets={c.packets} replies={c.replies} duplicates={c.duplicates} resent={c.resent} "
-            f"malformed={c.malformed} resets={c.resets} missed_frames={c.missed_frames}"
+            f"malformed={c.malformed} resets={c.resets} missed_frames={c.missed_frames} "
+            f"foreign={c.foreign}"
         )
 
     def listen(self) -> int:
@@ -757,6 +776,14 @@ class ArduPilotBridge:
                 pkt = parse_servo_packet(data)
             except MalformedPacketError:
                 c.malformed += 1
+                continue
+            if self._controller is None:
+                self._controller = addr
+            elif addr != self._controller:
+                # Another sender would step the world and could reset it (a lower frame count):
+                # only the ArduPilot that spoke first drives the plant, as one SITL drives one
+                # physics backend. A restarted ArduPilot (a new socket) needs a new plant.
+                c.foreign += 1
                 continue
             c.packets += 1
             last = self._last_count

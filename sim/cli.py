@@ -61,7 +61,16 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         metavar="PORT",
         help="lockstep with a companion outside the firmware's loop: listen on this UDP port "
-        "for its clock (udt-offboard --clock-to) and stay within two control periods of it",
+        "for its clock (udt-offboard --clock-to) and stay within two control periods of it; "
+        "end one second of sim time after the companion ended",
+    )
+    p.add_argument(
+        "--companion-clock",
+        type=int,
+        default=None,
+        metavar="PORT",
+        help="listen on this UDP port for the companion's clock (udt-offboard --clock-to) "
+        "without gating: end one second of sim time after the companion ended",
     )
     p.add_argument(
         "--mocap-to",
@@ -133,16 +142,6 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_ERROR
     tap = Tap(args.record_to, source="plant")
     hooks: list = [StatusPrinter(pacer)]
-    gate = None
-    if args.companion_gate is not None:
-        from sim.companion_gate import CompanionGate
-
-        gate = CompanionGate(
-            round(2e6 / scenario.companion.control_rate_hz),
-            host=args.host,
-            port=args.companion_gate,
-        )
-        hooks.append(gate)
     mocap = None
     if mocap_to is not None and scenario.sensors.mocap_rate_hz > 0:
         from sim.mocap import MocapStream
@@ -151,6 +150,20 @@ def main(argv: list[str] | None = None) -> int:
         hooks.append(mocap)
     if tap.enabled:
         hooks.append(TruthRecorder(tap, run.record_rate_hz))
+    from sim.companion_gate import CompanionEnded, CompanionGate
+
+    gate = None
+    clock_port = args.companion_gate if args.companion_gate is not None else args.companion_clock
+    if clock_port is not None:
+        # last: a tick is recorded before the gate holds the plant or ends the run
+        gate = CompanionGate(
+            round(2e6 / scenario.companion.control_rate_hz)
+            if args.companion_gate is not None
+            else None,
+            host=args.host,
+            port=clock_port,
+        )
+        hooks.append(gate)
     bridge: Px4Bridge | ArduPilotBridge | None = None
     try:
         if args.autopilot == "px4":
@@ -188,7 +201,12 @@ def main(argv: list[str] | None = None) -> int:
             port = bridge.listen()
             print(f"udt-sim: listening on udp:{args.host}:{port} (ardupilot)", flush=True)
         bridge.run(run.duration_s)
+        tap.log(plant.time_us, "plant/end_s", plant.time_us * 1e-6)  # the run's sim time
         print(f"udt-sim: done at sim time {plant.time_us * 1e-6:.3f} s", flush=True)
+        return EXIT_OK
+    except CompanionEnded as exc:
+        tap.log(exc.t_us, "plant/end_s", exc.t_us * 1e-6)
+        print(f"udt-sim: {exc}; done at sim time {exc.t_us * 1e-6:.3f} s", flush=True)
         return EXIT_OK
     except LockstepTimeoutError as exc:
         print(f"udt-sim: stopped: {exc}", file=sys.stderr, flush=True)

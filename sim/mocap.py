@@ -41,6 +41,8 @@ class MocapStream:
         self.address = address
         self.packer = MavlinkPacker(MOCAP_SYSID, MOCAP_COMPID)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        # send-only: connected, so the kernel delivers nothing from anyone to this socket
+        self.sock.connect(address)
         var_p = cfg.mocap_noise_m**2 if cfg.noise else 0.0
         var_r = cfg.mocap_noise_rad**2 if cfg.noise else 0.0
         cov = [0.0] * 21
@@ -77,7 +79,7 @@ class MocapStream:
             quality=100,
         )
         try:
-            self.sock.sendto(frame, self.address)
+            self.sock.send(frame)
             self.sent += 1
         except OSError:
             # nobody listening yet (ICMP port unreachable on loopback): a mocap server streams on

@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from firmware_interface import tap
+from firmware_interface.companion_clock import END_TAIL_US
 from firmware_interface.link import parse_url
 from firmware_interface.scenario import Scenario, ScenarioError, resolve, to_dict
 from udt_sitl import model
@@ -55,6 +56,9 @@ from udt_sitl.summary import desired_pose, json_safe, summarize
 
 LISTEN_RE = re.compile(r"udt-sim: listening on (tcp|udp):([\d.]+):(\d+)")
 START_TIMEOUT_S = 60.0
+#: wall time for the plant to end by itself after the companion ended (besides the tail's sim
+#: time at the run's speed): the autopilot's last answers on a loaded 2-CPU machine
+PLANT_END_WAIT_S = 5.0
 LOCKSTEP_MODES = ("pipelined", "exact")
 
 
@@ -254,8 +258,9 @@ class Stack:
                 kf.write(secrets.token_hex(32) + "\n")
         #: PX4 (in full lockstep, or paced: asked for more speed than the machine has, a paced
         #: run is an unpaced one): the plant also keeps within two control periods of the
-        #: companion's clock (sim/companion_gate.py); 0 = no gate
-        self.gate_port = free_port(socket.SOCK_DGRAM) if autopilot == "px4" else 0
+        #: the companion's clock to the plant (sim/companion_gate.py): with PX4 the plant is
+        #: gated on it; in every run the companion's end ends the plant a fixed sim time later
+        self.gate_port = free_port(socket.SOCK_DGRAM)
         self.phase = "START"  # the companion's mission phase, from its records
         self.sitl: Px4Sitl | ArduPilotSitl | None = None
         self._claim: Claim | None = None
@@ -407,7 +412,8 @@ class Stack:
         if self.mocap_port:
             argv += ["--mocap-to", f"127.0.0.1:{self.mocap_port}"]
         if self.gate_port:
-            argv += ["--companion-gate", str(self.gate_port)]
+            gated = self.autopilot == "px4"
+            argv += ["--companion-gate" if gated else "--companion-clock", str(self.gate_port)]
         self._spawn("plant", argv)
         m = self._wait_line("plant", LISTEN_RE, START_TIMEOUT_S)
         self.sim_port = int(m.group(3))
@@ -499,10 +505,13 @@ class Stack:
     def wait(
         self, timeout_s: float, on_tick: Callable[[], None] | None = None, until: str = "mission"
     ) -> None:
-        """Until the companion (the mission) or the plant ends (``until="plant"``: the plant
-        only), or the wall timeout."""
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
+        """Until the plant ends, or (``until="mission"``) the companion ended and the plant
+        has had the time to end by itself, END_TAIL_US of sim time later (the run's sim time is
+        then the same whatever the load), or the wall timeout."""
+        now = time.monotonic()
+        deadline = now + timeout_s
+        plant_end_by: float | None = None
+        while now < deadline:
             try:
                 src, line = self.events.get(timeout=0.05)
             except queue.Empty:
@@ -511,8 +520,15 @@ class Stack:
                 self._show(src, line)
             if on_tick is not None:
                 on_tick()
-            if self._ended("plant") or (until == "mission" and self._ended("companion")):
+            now = time.monotonic()
+            if self._ended("plant"):
                 return
+            if until == "mission" and self._ended("companion"):
+                if plant_end_by is None:
+                    tail_s = END_TAIL_US * 1e-6 / (self.speed if self.realtime else 1.0)
+                    plant_end_by = now + PLANT_END_WAIT_S + tail_s
+                elif now >= plant_end_by:
+                    return
         raise LaunchError(f"the run did not end within {timeout_s:.0f} s of wall time")
 
     def _ended(self, name: str) -> bool:

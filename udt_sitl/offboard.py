@@ -29,6 +29,7 @@ and the per-step cost figure), never by the estimation or control code.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -193,6 +194,7 @@ class OffboardNode:
         self.use_hybrid = scenario.companion.observer.kind == "hybrid"
         self.mission = Mission(scenario, plan, autopilot, on_transition=self._on_transition)
         self.hb = HeartbeatMonitor(HEARTBEAT_TIMEOUT_US)
+        self.unsigned_heartbeats = 0
         self.rotors = RotorModel(scenario.vehicle)
         #: Called between the stages of a control step (see ``--share-cpu``): a no-op, or
         #: os.sched_yield when the node has no CPU of its own in a lockstep run.
@@ -253,9 +255,28 @@ class OffboardNode:
     def _say(self, text: str) -> None:
         print(f"udt-offboard: {text}", file=self.log, flush=True)
 
+    def goodbye(self) -> None:
+        """The last HEARTBEAT, MAV_STATE_POWEROFF: this component is shutting down (MAVLink's
+        way to say so), so an autopilot waiting for it in lockstep stops waiting."""
+        with contextlib.suppress(LinkError, OSError):
+            self.link.send(
+                self.d.mav.heartbeat_encode(
+                    MAV_TYPE_ONBOARD_CONTROLLER,
+                    MAV_AUTOPILOT_INVALID,
+                    0,
+                    0,
+                    mavlink2.MAV_STATE_POWEROFF,
+                )
+            )
+
     def _on_heartbeat(self, msg: Any) -> None:
         if not self.d.is_autopilot(msg):
             return  # a GCS or another companion
+        if self.link.signed and not msg._signed:
+            # the link lets unsigned HEARTBEATs through (discovery), but on a signed link the
+            # autopilot signs its own: an unsigned one could fake a disarm or a mode change
+            self.unsigned_heartbeats += 1
+            return
         src = Target(msg.get_srcSystem(), msg.get_srcComponent())
         if self.heartbeats == 0:
             # commands and setpoints go to the autopilot that answered (PX4 instance N is
@@ -660,6 +681,7 @@ class OffboardNode:
             "steps": self.steps,
             "keepalives": self.keepalives,
             "imu_jumps_dropped": self.imu_jumps,
+            "unsigned_heartbeats_ignored": self.unsigned_heartbeats,
             "mocap_forwarded": self.mocap_forwarded,
             "mocap_dropped": self.mocap_dropped,
             "motor_messages": self.motor_messages,
@@ -812,12 +834,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except LinkError as exc:
         node._say(f"link lost: {exc}")
     finally:
+        node.goodbye()
         tap.close()
         link.close()
         if mocap_link is not None:
             mocap_link.close()
         if clock is not None:
-            clock.done()
+            clock.done(node.t_us)
         if args.summary_out is not None:
             summ = node.summary()
             summ["link"] = link.counters.as_dict()  # what arrived, and what was dropped and why

@@ -62,6 +62,9 @@ _MSG_NAMED_VALUE_FLOAT = 251
 _OFFBOARD = cmdr.OFFBOARD
 _ARMED_IDLE = 0.001  # motor command at armed idle, as seen from PX4 SITL (PROTOCOLS.md s. 1)
 _SENSOR_STALE_US = 500_000
+# A HIL_SENSOR more than this after the last one is a jump, not a step (the plant steps by its
+# sensor period, a few ms); one at or before the last goes back. Either is dropped and counted.
+SENSOR_MAX_STEP_US = 1_000_000
 # fields_updated groups as plain ints (IntFlag operations cost microseconds per tick)
 _F_ACCEL = int(SensorFields.ACCEL)
 _F_GYRO = int(SensorFields.GYRO)
@@ -76,11 +79,11 @@ _RENDEZVOUS_S = 60.0  # wall: a companion process start-up (imports, observers) 
 _RENDEZVOUS_RESEND_S = 0.05
 # The plant's per-tick messages unpacked with one precomputed struct each (wire order of the
 # common dialect, PROTOCOLS.md section 1) rather than px4_sim.decode's name -> value dicts.
-_SENSOR_UNPACK = struct.Struct(mav.MAVLink_hil_sensor_message.unpacker.format).unpack
-_GPS_UNPACK = struct.Struct(mav.MAVLink_hil_gps_message.unpacker.format).unpack
+_SENSOR_UNPACK = struct.Struct(mav.MAVLink_hil_sensor_message.unpacker.format).unpack_from
+_GPS_UNPACK = struct.Struct(mav.MAVLink_hil_gps_message.unpacker.format).unpack_from
 _GPS_NAMES = tuple(mav.MAVLink_hil_gps_message.ordered_fieldnames)  # no arrays: one value each
-_TRUTH_UNPACK = struct.Struct(mav.MAVLink_hil_state_quaternion_message.unpacker.format).unpack
-_NVF_UNPACK = struct.Struct(mav.MAVLink_named_value_float_message.unpacker.format).unpack
+_TRUTH_UNPACK = struct.Struct(mav.MAVLink_hil_state_quaternion_message.unpacker.format).unpack_from
+_NVF_UNPACK = struct.Struct(mav.MAVLink_named_value_float_message.unpacker.format).unpack_from
 _ARM_JOINT = b"ARM_JOINT"
 _IGNORE_ROLL_RATE, _IGNORE_PITCH_RATE, _IGNORE_YAW_RATE = 1, 2, 4
 _USE_THRUST_BODY, _IGNORE_THRUST, _IGNORE_ATTITUDE = 32, 64, 128
@@ -169,6 +172,7 @@ class Autopilot:
         self.arm_joint_rad: float | None = None
         self.relay: list[Any] = []
         self.ticks = 0
+        self.sensor_dropped = 0  # HIL_SENSOR with a time jump or a non-finite IMU value
         # companion lockstep
         self.companion_stamp_ms = -1
         self.companion_active = False
@@ -321,8 +325,7 @@ class Autopilot:
         """One frame from the plant; True when it was a HIL_SENSOR (a tick ran)."""
         mid = f.msgid
         if mid == _MSG_HIL_SENSOR:
-            self.tick(f.payload)
-            return True
+            return self.tick(f.payload)
         if mid == _MSG_HIL_GPS:
             self._on_gps(dict(zip(_GPS_NAMES, _GPS_UNPACK(f.payload), strict=True)))
         elif mid == _MSG_HIL_STATE_QUATERNION:
@@ -393,12 +396,22 @@ class Autopilot:
             return None
         return HilSensor(v[0], v[1:4], v[4:7], v[7:10], v[10], v[11], v[12], v[13], v[14], v[15])
 
-    def tick(self, payload: bytes) -> None:
+    def tick(self, payload: bytes) -> bool:
+        """One HIL_SENSOR: estimate, control, answer. False when it was dropped (counted): a
+        time at or before the last one or more than SENSOR_MAX_STEP_US after it, or a
+        non-finite IMU value (the sum of six finite values of sensor size is finite)."""
         # HIL_SENSOR wire values: time_usec, acc[3], gyro[3], mag[3], abs_pressure,
-        # diff_pressure, pressure_alt, temperature, fields_updated, id
-        v = self.sensor_wire = _SENSOR_UNPACK(payload)
+        # diff_pressure, pressure_alt, temperature, fields_updated, id (unpack_from: a payload
+        # longer than this dialect knows gives its fields only)
+        v = _SENSOR_UNPACK(payload)
         t = v[0]
         last = self.last_t_us
+        if (last is not None and not 0 < t - last <= SENSOR_MAX_STEP_US) or not math.isfinite(
+            v[1] + v[2] + v[3] + v[4] + v[5] + v[6]
+        ):
+            self.sensor_dropped += 1
+            return False
+        self.sensor_wire = v
         dt = self._dt_nominal if last is None else (t - last) * 1e-6
         if dt <= 0.0 or dt > 0.05:
             dt = self._dt_nominal
@@ -468,6 +481,7 @@ class Autopilot:
             sim.send_actuators(t, self.controls, c.armed)
         if t - self._last_record_us >= _RECORD_US:
             self._record(t)
+        return True
 
     # ---- control -------------------------------------------------------------------------
 
@@ -619,12 +633,19 @@ class Autopilot:
                 ),
             )
         if t - self._last_counters_us >= 1_000_000:
-            self._last_counters_us = t
-            for srv in self.servers:
-                # one series per counter (autopilot/link/<link>/<counter>), plottable as is
-                base = self._counter_base.get(srv.name, {})
-                for name, value in srv.link.counters.as_dict().items():
-                    tap.log(t, f"autopilot/link/{srv.name}/{name}", value - base.get(name, 0))
+            self._log_counters(t)
+
+    def _log_counters(self, t: int) -> None:
+        """One series per counter (autopilot/link/<link>/<counter>), plottable as is: once a
+        second of sim time, and at the end."""
+        self._last_counters_us = t
+        tap = self.tap
+        for srv in self.servers:
+            base = self._counter_base.get(srv.name, {})
+            for name, value in srv.link.counters.as_dict().items():
+                tap.log(t, f"autopilot/link/{srv.name}/{name}", value - base.get(name, 0))
+            tap.log(t, f"autopilot/link/{srv.name}/setpoints_rejected", srv.setpoints_rejected)
+        tap.log(t, "autopilot/link/sim/sensor_dropped", self.sensor_dropped)
 
     def estimator_report(self) -> tuple[float, float, int]:
         """(attitude RMS deg, position RMS m, samples) over the armed time, against truth."""
@@ -798,6 +819,8 @@ class Autopilot:
             srv.service(remaining)
 
     def close(self) -> None:
+        if self.ticks and self.t_us > self._last_counters_us:
+            self._log_counters(self.t_us)  # what arrived since the last second's record
         a, p, n = self.estimator_report()
         if n:
             print(

@@ -8,6 +8,7 @@ udt-autopilot --sim tcp:127.0.0.1:4560 --offboard udpout:127.0.0.1:14540
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 
 from firmware_interface.autopilot.app import Autopilot, make_signing
@@ -37,8 +38,15 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _terminated(signum: int, frame: object) -> None:
+    # SIGTERM (the launcher's stop): leave through the finally blocks, which write the last
+    # link counters and close the records
+    raise SystemExit(128 + signum)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    signal.signal(signal.SIGTERM, _terminated)
     try:
         sc = resolve(args.case, args.scenario)
         off = Link(
@@ -73,9 +81,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"udt-autopilot: {exc}", file=sys.stderr)
         pilot.close()
         return 1
+    # each link with the local address it sends from (and where a stranger's frames would land)
+    where = ", ".join(
+        f"{name} on {link.url} (local {':'.join(map(str, link.local_address))})"
+        for link, name, _ in links
+    )
     print(
-        f"udt-autopilot: connected to the simulator on {args.sim}; offboard on {args.offboard}"
-        + (f", gcs on {args.gcs}" if args.gcs else "")
+        f"udt-autopilot: connected to the simulator on {args.sim}; {where}"
         + (" (signed)" if args.signing_key else ""),
         flush=True,
     )

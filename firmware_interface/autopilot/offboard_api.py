@@ -505,6 +505,15 @@ class OffboardServer:
 
     def _on_heartbeat(self, msg: Any) -> None:
         self.peer_sysid = msg.get_srcSystem()
+        if (
+            msg.system_status == mav.MAV_STATE_POWEROFF
+            and self.ap.servers
+            and self is self.ap.servers[0]
+            and (msg._signed or not self.link.signed)
+        ):
+            # the companion says it is shutting down (its last HEARTBEAT): the companion
+            # lockstep stops waiting for it at once, not after companion_timeout_s of silence
+            self.ap.companion_active = False
 
     def _ack(self, msg: Any, command: int, result: int) -> None:
         self.acks_sent += 1

@@ -5,7 +5,6 @@ Real UDP sockets on 127.0.0.1. The sender stamps each datagram with its index an
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import select
@@ -15,10 +14,10 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from types import ModuleType
 
 import pytest
 from scipy import stats
+from sim_process import load_tool
 
 from firmware_interface.link import Link
 
@@ -30,16 +29,7 @@ WAIT_S = 10.0  # wall-clock bound for the proxy to catch up on a loaded 2-core m
 STAMP = struct.Struct("<Id")  # index, send time (s)
 
 
-def _load_tool() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("lossy_proxy", TOOL)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["lossy_proxy"] = mod
-    spec.loader.exec_module(mod)
-    return mod
-
-
-lp = _load_tool()
+lp = load_tool("lossy_proxy")
 
 
 def _udp(bind: tuple[str, int] = ("127.0.0.1", 0)) -> socket.socket:

@@ -138,6 +138,33 @@ def test_duplicates_unanswered_and_restart_resets(sim) -> None:
     assert r["position"][2] == pytest.approx(-0.03, abs=1e-3)
 
 
+def test_only_the_first_sender_drives_the_plant(sim) -> None:
+    """Issue 13: another address's servo packets (one that would reset the world with a lower
+    frame count, one that would step it) are counted and dropped, and so is a frame rate that
+    would jump the sim time (1 Hz: a second per frame)."""
+    proc, ap = sim
+    for k in range(1, 101):
+        ap.send(k)
+        last = ap.reply()
+    stranger = FakeArduPilot(ap.addr[1])
+    try:
+        stranger.send(1)  # a "restart"
+        stranger.send(101)  # the next frame
+        assert stranger.reply(timeout=QUIET_S) is None
+        assert ap.reply(timeout=QUIET_S) is None
+    finally:
+        stranger.close()
+    ap.send(101, rate=1)
+    assert ap.reply(timeout=QUIET_S) is None
+    ap.send(101)
+    assert ap.reply()["timestamp"] == pytest.approx(last["timestamp"] + 0.001, abs=1e-12)
+    proc.send_signal(signal.SIGINT)
+    proc.wait(timeout=WAIT_S)
+    err = proc.stderr.read() if proc.stderr else ""
+    m = re.search(r"malformed=(\d+) resets=(\d+) missed_frames=\d+ foreign=(\d+)", err)
+    assert m and tuple(map(int, m.groups())) == (1, 0, 2), err
+
+
 def test_32_channel_packets_drive_the_servo_and_records_are_written(tmp_path: Path) -> None:
     rec = tmp_path / "plant.jsonl"
     proc, port = _start(tmp_path, "--lockstep", "--duration", "1", "--record-to", str(rec))

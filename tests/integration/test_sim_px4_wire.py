@@ -231,14 +231,20 @@ def test_servo_channel_moves_the_joint(sim: tuple[subprocess.Popen[str], FakePx4
     assert joints[-1] == pytest.approx(math.radians(-45.0), abs=0.01)
 
 
-def test_malformed_bytes_are_survived(sim: tuple[subprocess.Popen[str], FakePx4]) -> None:
-    proc, px4 = sim
+def _into_lockstep(px4: FakePx4) -> int:
+    """Answer 20 ticks; the time of the HIL_SENSOR now waiting for its answer."""
     s, _ = px4.next_sensor()
     t = s.time_usec
-    for _ in range(20):  # into lockstep first
+    for _ in range(20):
         px4.answer(t)
         s, _ = px4.next_sensor()
         t = s.time_usec
+    return int(t)
+
+
+def test_malformed_bytes_are_survived(sim: tuple[subprocess.Popen[str], FakePx4]) -> None:
+    proc, px4 = sim
+    t = _into_lockstep(px4)
     good = px4.mav.hil_actuator_controls_encode(t, [0.0] * 16, 1, 1).pack(px4.mav)
     bad = bytearray(px4.mav.hil_actuator_controls_encode(t, [0.0] * 16, 1, 1).pack(px4.mav))
     bad[-1] ^= 0x55  # broken CRC: must not count as an answer
@@ -253,6 +259,27 @@ def test_malformed_bytes_are_survived(sim: tuple[subprocess.Popen[str], FakePx4]
     err = proc.stderr.read() if proc.stderr else ""
     m = re.search(r"bad_crc=(\d+) garbage_bytes=(\d+)", err)
     assert m and int(m.group(1)) >= 1 and int(m.group(2)) >= 10, err
+
+
+def test_answers_to_samples_never_sent_or_not_finite_do_not_step(
+    sim: tuple[subprocess.Popen[str], FakePx4],
+) -> None:
+    """Issue 13: an answer stamped after the newest HIL_SENSOR (2^62, or one period ahead) and
+    one with a NaN motor command are counted and dropped: the world does not step on them."""
+    proc, px4 = sim
+    t = _into_lockstep(px4)
+    px4.answer(2**62)
+    px4.answer(t + PERIOD_US)
+    px4.answer(t, [math.nan] + [0.0] * 15, mode=129)
+    assert px4.messages(timeout=0.3) == []  # no step
+    px4.answer(t)
+    s, _ = px4.next_sensor()
+    assert s.time_usec == t + PERIOD_US
+    px4.close()
+    assert proc.wait(timeout=WAIT_S) == 4
+    err = proc.stderr.read() if proc.stderr else ""
+    m = re.search(r"future_answers=(\d+) bad_controls=(\d+)", err)
+    assert m and (int(m.group(1)), int(m.group(2))) == (2, 1), err
 
 
 def test_duration_ends_with_exit_0(tmp_path: Path) -> None:

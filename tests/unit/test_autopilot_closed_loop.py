@@ -180,3 +180,37 @@ def test_sim_side_fast_split_matches_parser() -> None:
         got += conn._split(data[k : k + 97])
     assert got == want
     assert conn.parser.bad_crc >= 1
+
+
+def test_a_hil_sensor_that_jumps_in_time_or_is_not_finite_is_dropped_and_counted(rig: Rig) -> None:
+    """Issue 13: no single packet is trusted. A HIL_SENSOR stamped 2^62, one that goes back in
+    time, a duplicate and one with a NaN gyro do not tick the loop (no answer, no clock jump)."""
+    from firmware_interface.px4_sim import Frame, MavlinkPacker
+
+    rig.run(1.0)
+    t0, ticks0 = rig.ap.t_us, rig.ap.ticks
+    last = rig.ap.last_sensor
+    assert last is not None
+    packer, fp = MavlinkPacker(1, 1), FrameParser()
+
+    def frame(**over: object) -> Frame:
+        s = last._replace(**over)
+        data = packer.hil_sensor(
+            s.time_usec, s.acc_frd, s.gyro_frd, s.mag_frd_gauss, s.abs_pressure_hpa,
+            s.diff_pressure_hpa, s.pressure_alt_m, s.temperature_c, s.fields_updated,
+        )  # fmt: skip
+        (f,) = fp.feed(data)
+        return f
+
+    forged = [
+        frame(time_usec=2**62),  # far ahead
+        frame(time_usec=t0 - 4000),  # back in time
+        frame(time_usec=t0),  # a duplicate of the last one
+        frame(time_usec=t0 + 4000, gyro_frd=(math.nan, 0.0, 0.0)),
+        frame(time_usec=t0 + 4000, acc_frd=(math.inf, 0.0, -9.8)),
+    ]
+    for f in forged:
+        assert rig.ap.handle_frame(f) is False
+    assert (rig.ap.t_us, rig.ap.ticks, rig.ap.sensor_dropped) == (t0, ticks0, len(forged))
+    rig.run(0.2)  # the plant's own samples go on ticking it
+    assert rig.ap.ticks == ticks0 + 50 and rig.ap.sensor_dropped == len(forged)
