@@ -988,6 +988,16 @@ class Link:
     # -- properties -----------------------------------------------------------------------
 
     @property
+    def signing_key(self) -> bytes | None:
+        return self._key
+
+    def signing_timestamp(self) -> int:
+        """This link's signing timestamp now (10 us units since 2015-01-01), for SETUP_SIGNING."""
+        if self._key is None:
+            raise LinkConfigError(f"{self.name}: not signed")
+        return self._signing_timestamp()
+
+    @property
     def signed(self) -> bool:
         """Signing is on: outgoing frames are signed, unsigned ones refused but for the few
         types the signing config accepts (HEARTBEAT, RADIO_STATUS by default)."""

@@ -302,40 +302,38 @@ def fuzz_stack(frames: int, seed: int, case: int, out: Path) -> dict[str, Any]:
     from udt_sitl.launcher import Stack, run
 
     types = parsed_types()
-    # a hold long enough for the frames to go in during the mission
-    hold_s = min(600.0, max(6.0, frames / 2000.0))
+    # a hold long enough for the frames to go in during the mission (lockstep runs here at
+    # about 10x: 4 x 10^5 frames in ~20 s of wall time)
+    hold_s = min(600.0, max(6.0, frames / 500.0))
     s = load_case(case).override({"mission.hold_s": hold_s, "run.duration_s": hold_s + 60.0})
-    state: dict[str, Any] = {}
     pushing = ("TAKEOFF", "SET_JOINT", "GOTO_APPROACH", "APPROACH", "CONTACT", "INTERACT", "HOLD")
+    # generated before the run (the launcher calls `during` from its own loop)
+    muts = {
+        "companion": Mutator(types["companion"], seed, (1, 1)),
+        "autopilot_offboard": Mutator(types["autopilot"], seed + 1, (1, 191)),
+        "autopilot_gcs": Mutator(types["autopilot"], seed + 2, (255, 190)),
+    }
+    data = {name: [mut.frame()[0] for _ in range(frames)] for name, mut in muts.items()}
+    rng = np.random.default_rng(seed + 3)
+    data["plant_clock"] = [clock_datagram(rng) for _ in range(frames)]
+    state: dict[str, Any] = {}
 
     def during(st: Stack) -> None:
         if state or st.phase not in pushing:
             return
         ap_lines = "\n".join(st.programs["autopilot"].lines)
         local = dict(re.findall(r"(\w+) on udpout:\S+ \(local [\d.]+:(\d+)\)", ap_lines))
-        key = st.signing_key.read_bytes() if st.signing_key is not None else None
-        gen = {
-            "companion": (st.offboard_port, Mutator(types["companion"], seed, (1, 1))),
-            "autopilot_offboard": (
-                int(local["offboard"]),
-                Mutator(types["autopilot"], seed + 1, (1, 191)),
-            ),
-            "autopilot_gcs": (int(local["gcs"]), Mutator(types["autopilot"], seed + 2, (255, 190))),
+        ports = {
+            "companion": st.offboard_port,
+            "autopilot_offboard": int(local["offboard"]),
+            "autopilot_gcs": int(local["gcs"]),
+            "plant_clock": st.gate_port,
         }
-        targets: dict[int, list[bytes]] = {}
-        for name, (port, mut) in gen.items():
-            data = [mut.frame()[0] for _ in range(frames)]
-            targets[port] = data
-            state[name] = {
-                "port": port,
-                "sent": frames,
-                "mutations": mut.counts,
-                "expected_dropped": expected_dropped(data, key),
-            }
-        rng = np.random.default_rng(seed + 3)
-        targets[st.gate_port] = [clock_datagram(rng) for _ in range(frames)]
-        state["plant_clock"] = {"port": st.gate_port, "sent": frames}
-        fl = Flood(targets)
+        for name, port in ports.items():
+            state[name] = {"port": port, "sent": frames}
+            if name in muts:
+                state[name]["mutations"] = muts[name].counts
+        fl = Flood({ports[name]: d for name, d in data.items()})
         fl.start()
         state["_flood"] = fl
 
@@ -357,6 +355,9 @@ def fuzz_stack(frames: int, seed: int, case: int, out: Path) -> dict[str, Any]:
             failures.append(f"{name}: only {info['delivered']} of {info['sent']} sent in the run")
         if info["kernel_drops"]:
             failures.append(f"{name}: the kernel dropped {info['kernel_drops']} datagrams")
+    key = (out / "signing.key").read_bytes() if sm.get("signed") else None
+    for name in muts:
+        state[name]["expected_dropped"] = expected_dropped(data[name], key)
     comp = json.loads((out / "companion.json").read_text())
     state["companion"]["counted"] = comp["link"]["datagrams_dropped"]
     ap = list(read_records(out / "autopilot.jsonl"))
@@ -425,22 +426,43 @@ def _end_sim(proc: subprocess.Popen[str], rec: Path, t_cut_us: int) -> tuple[byt
     return b"".join(truth), counters
 
 
-def _px4_run(seed: int, ticks: int, fuzz: bool, out: Path) -> tuple[bytes, dict[str, int]]:
+#: quiet time after which the fake PX4 sends its last answer again (see _px4_run)
+RESEND_S = 0.5
+
+
+def _px4_run(seed: int, ticks: int, fuzz: bool, out: Path) -> tuple[bytes, dict[str, int], int]:
     """udt-sim --lockstep for `ticks` ticks, this process answering as PX4 (idle, then armed at
-    a fixed command), one mutated frame on the stream after each answer when `fuzz`."""
+    a fixed command), one mutated frame on the stream after each answer when `fuzz`.
+
+    On a byte stream a mutated frame can take the next real frame's first bytes into its claimed
+    length (a frame cut one byte short whose CRC matches with the next frame's start marker, one
+    in 256; a CRC collision in garbage, one in 65536): that answer is lost, as it would be on any
+    MAVLink link, and the plant rightly waits. After RESEND_S of silence this PX4 sends its
+    answer again; the resends are counted (the third value returned)."""
     rec = out / f"px4_{int(fuzz)}.jsonl"
     proc, host, port = _start_sim("px4", out, rec)
     sock = socket.create_connection((host, port), timeout=10.0)
+    sock.settimeout(RESEND_S)
     px4 = mav.MAVLink(None, 1, 1)
     rx = mav.MAVLink(None, 255, 0)
     rx.robust_parsing = True
     mut = Mutator(["HIL_ACTUATOR_CONTROLS", "COMMAND_LONG", "HEARTBEAT"], seed, (1, 1))
     cmd = [0.55, 0.55, 0.55, 0.55] + [0.0] * 12
-    n = 0
+    n = resends = quiet = 0
     t_last = 0
+    answer = b""
     try:
         while n < ticks:
-            data = sock.recv(1 << 16)
+            try:
+                data = sock.recv(1 << 16)
+            except TimeoutError:
+                quiet += 1
+                if not answer or quiet > 20:
+                    raise
+                resends += 1
+                sock.sendall(answer)
+                continue
+            quiet = 0
             if not data:
                 break
             for msg in rx.parse_buffer(data) or []:
@@ -454,7 +476,8 @@ def _px4_run(seed: int, ticks: int, fuzz: bool, out: Path) -> tuple[bytes, dict[
                 sock.sendall(answer + mut.frame()[0] if fuzz else answer)
     finally:
         sock.close()
-    return _end_sim(proc, rec, t_last)
+    truth, counters = _end_sim(proc, rec, t_last)
+    return truth, counters, resends
 
 
 def _ardupilot_run(seed: int, frames: int, fuzz: bool, out: Path) -> tuple[bytes, dict[str, int]]:
@@ -505,8 +528,8 @@ def fuzz_plant(frames: int, seed: int, out: Path) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     failures = []
     report: dict[str, Any] = {}
-    clean, c0 = _px4_run(seed, frames, False, out)
-    fuzzed, c1 = _px4_run(seed, frames, True, out)
+    clean, c0, _ = _px4_run(seed, frames, False, out)
+    fuzzed, c1, resends = _px4_run(seed, frames, True, out)
     if not clean or fuzzed != clean:
         failures.append("px4: the truth records differ from the run without mutated frames")
     # one mutated frame between two real answers leaves at least one count: dropped (CRC,
@@ -514,10 +537,11 @@ def fuzz_plant(frames: int, seed: int, out: Path) -> dict[str, Any]:
     # handled as a frame of its kind (a HEARTBEAT, a command, an unhandled message)
     keys = ("bad_crc", "unknown_msgid", "garbage_runs", "stale_answers", "future_answers",
             "bad_controls", "commands", "heartbeats", "ignored")  # fmt: skip
-    events = sum(c1.get(k, 0) - c0.get(k, 0) for k in keys)
+    # (a resent answer the plant had received counts as stale: not a mutated frame's count)
+    events = sum(c1.get(k, 0) - c0.get(k, 0) for k in keys) - resends
     if events < frames:
         failures.append(f"px4: {frames} mutated frames but only {events} counted")
-    report["px4"] = {"sent": frames, "counted": events, "counters": c1}
+    report["px4"] = {"sent": frames, "counted": events, "answers_resent": resends, "counters": c1}
     clean, c0 = _ardupilot_run(seed, frames, False, out)
     fuzzed, c1 = _ardupilot_run(seed, frames, True, out)
     if not clean or fuzzed != clean:

@@ -247,11 +247,12 @@ class Stack:
         self.gcs_url = gcs
         #: the companion's motion-capture port (the plant sends the pose there), 0 = no mocap
         self.mocap_port = free_port(socket.SOCK_DGRAM) if scenario.sensors.mocap_rate_hz > 0 else 0
-        #: MAVLink 2 signing of the companion <-> udt-autopilot link (on unless signing=False):
-        #: a key made for this run and kept in its folder (owner-only); real PX4 / ArduPilot
-        #: SITL are not signed (README)
+        #: MAVLink 2 signing (on unless signing=False) where the autopilot supports it: a key
+        #: made for this run and kept in its folder (owner-only), given to udt-autopilot on its
+        #: command line and to ArduPilot by the companion (SETUP_SIGNING); the PX4 build here
+        #: has no signing (README)
         self.signing_key: Path | None = None
-        if signing and autopilot == "sim":
+        if signing and autopilot in ("sim", "ardupilot"):
             self.signing_key = self.out / "signing.key"
             fd = os.open(self.signing_key, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
             with os.fdopen(fd, "w") as kf:
@@ -301,9 +302,9 @@ class Stack:
                 f"PX4's GCS link sends to udp 14550 (listens on {self.sitl.gcs_local_port}): "
                 "mavproxy.py --master=udpin:127.0.0.1:14550"
             )
-        if isinstance(self.sitl, ArduPilotSitl):
-            return f"ArduPilot serves tcp:127.0.0.1:{self.sitl.gcs_port} (SERIAL1)"
         key = f", signed with {self.signing_key}" if self.signing_key is not None else ""
+        if isinstance(self.sitl, ArduPilotSitl):
+            return f"ArduPilot serves tcp:127.0.0.1:{self.sitl.gcs_port} (SERIAL1){key}"
         return f"udt-autopilot's GCS link sends to {self.gcs_url}{key}"
 
     # -- start ----------------------------------------------------------------------------
@@ -438,6 +439,8 @@ class Stack:
             argv += ["--clock-to", f"127.0.0.1:{self.gate_port}"]
         if self.signing_key is not None:
             argv += ["--signing-key", str(self.signing_key)]
+            if self.autopilot == "ardupilot":
+                argv += ["--setup-signing"]
         if self.sitl is not None:
             # what the SITL was set up with, read back before arming (udt-offboard --expect-param)
             for k, v in self.sitl.params.items():
@@ -819,11 +822,17 @@ def _run_claimed(
             open_recorder()
             stack.wait(limit, on_tick=pump, until=until)
     finally:
-        # the companion may still be landing when the plant ends; give it a moment
-        comp = stack.programs.get("companion")
-        if comp is not None and comp.proc is not None:
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                comp.proc.wait(timeout=5.0)
+        # the companion may still be landing when the plant ends, and udt-autopilot ends by
+        # itself once the plant has (a SIGTERM while it shuts down would kill it outright):
+        # give them a moment
+        ends = ["companion"] + (
+            ["autopilot"] if stack._ended("plant") and stack.sitl is None else []
+        )
+        for name in ends:
+            prog = stack.programs.get(name)
+            if prog is not None and prog.proc is not None:
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    prog.proc.wait(timeout=5.0)
         stack.stop()
         wall = time.monotonic() - t_wall0
         if stack.programs:

@@ -1,7 +1,7 @@
 """``udt-offboard``: the companion node (issue 5; docs/INTERFACES.md "Autopilot <-> companion").
 
     udt-offboard --connect CONN --autopilot px4|ardupilot (--case N | --scenario FILE)
-                 [--signing-key FILE] [--record-to FILE] [--summary-out FILE]
+                 [--signing-key FILE [--setup-signing]] [--record-to FILE] [--summary-out FILE]
 
 CONN is a link-layer URL: ``udpin:0.0.0.0:14540`` (PX4's onboard link, the simulated
 autopilot), ``tcp:127.0.0.1:5760`` (ArduPilot SITL), ``serial:/dev/ttyAMA0:921600`` (a flight
@@ -181,6 +181,7 @@ class OffboardNode:
         tap: Tap | None = None,
         log: Any = sys.stderr,
         expect_params: dict[str, float] | None = None,
+        setup_signing: bool = False,
     ) -> None:
         self.s = scenario
         self.plan = plan
@@ -195,6 +196,9 @@ class OffboardNode:
         self.mission = Mission(scenario, plan, autopilot, on_transition=self._on_transition)
         self.hb = HeartbeatMonitor(HEARTBEAT_TIMEOUT_US)
         self.unsigned_heartbeats = 0
+        #: hand the link's key to the autopilot with SETUP_SIGNING (ArduPilot) until it signs
+        self.setup_signing = setup_signing and link.signed
+        self.signing_setups = 0
         self.rotors = RotorModel(scenario.vehicle)
         #: Called between the stages of a control step (see ``--share-cpu``): a no-op, or
         #: os.sched_yield when the node has no CPU of its own in a lockstep run.
@@ -269,6 +273,27 @@ class OffboardNode:
                 )
             )
 
+    def _send_signing_key(self, msg: Any) -> None:
+        """SETUP_SIGNING with the link's key to an autopilot that does not sign yet, on each of
+        its unsigned heartbeats until a signed one comes (ArduPilot stores the key and from then
+        on signs on every link and refuses unsigned frames on all but its first)."""
+        key = self.link.signing_key
+        assert key is not None
+        self.link.send(
+            mavlink2.MAVLink_setup_signing_message(
+                msg.get_srcSystem(),
+                msg.get_srcComponent(),
+                list(key),
+                self.link.signing_timestamp(),
+            )
+        )
+        self.signing_setups += 1
+        if self.signing_setups == 1:
+            self._say(
+                f"sent the signing key to system {msg.get_srcSystem()} (SETUP_SIGNING); "
+                "waiting for its signed heartbeat"
+            )
+
     def _on_heartbeat(self, msg: Any) -> None:
         if not self.d.is_autopilot(msg):
             return  # a GCS or another companion
@@ -276,6 +301,8 @@ class OffboardNode:
             # the link lets unsigned HEARTBEATs through (discovery), but on a signed link the
             # autopilot signs its own: an unsigned one could fake a disarm or a mode change
             self.unsigned_heartbeats += 1
+            if self.setup_signing and self.heartbeats == 0:
+                self._send_signing_key(msg)
             return
         src = Target(msg.get_srcSystem(), msg.get_srcComponent())
         if self.heartbeats == 0:
@@ -682,6 +709,7 @@ class OffboardNode:
             "keepalives": self.keepalives,
             "imu_jumps_dropped": self.imu_jumps,
             "unsigned_heartbeats_ignored": self.unsigned_heartbeats,
+            "signing_setups": self.signing_setups,
             "mocap_forwarded": self.mocap_forwarded,
             "mocap_dropped": self.mocap_dropped,
             "motor_messages": self.motor_messages,
@@ -710,6 +738,12 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--case", type=int, default=None, help="paper case 1..6 (default 3)")
     g.add_argument("--scenario", default=None, help="scenario TOML file")
     ap.add_argument("--signing-key", default=None, help="32-byte MAVLink 2 signing key file")
+    ap.add_argument(
+        "--setup-signing",
+        action="store_true",
+        help="give the autopilot the --signing-key with SETUP_SIGNING before anything else "
+        "(ArduPilot; the companion waits for its signed heartbeat)",
+    )
     ap.add_argument("--record-to", default=None, help="write companion/* records (JSON lines)")
     ap.add_argument("--summary-out", default=None, help="write the mission summary (JSON)")
     ap.add_argument("--source-system", type=int, default=1, help="MAVLink system id (default 1)")
@@ -788,6 +822,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not sep or not name.strip():
             return _refuse(f"--expect-param {item!r}: expected NAME=VALUE with a number")
     signing = None
+    if args.setup_signing and args.signing_key is None:
+        return _refuse("--setup-signing needs --signing-key FILE (the key to give the autopilot)")
     if args.signing_key is not None:
         try:
             signing = SigningConfig(load_key(args.signing_key))
@@ -819,7 +855,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             link.close()
             return _refuse(f"cannot open --mocap {args.mocap}: {exc}")
     tap = Tap(args.record_to, source="companion")
-    node = OffboardNode(scenario, plan, link, dialect, args.autopilot, tap, expect_params=expect)
+    node = OffboardNode(
+        scenario,
+        plan,
+        link,
+        dialect,
+        args.autopilot,
+        tap,
+        expect_params=expect,
+        setup_signing=args.setup_signing,
+    )
     if args.share_cpu and hasattr(os, "sched_yield"):
         node.yield_cpu = os.sched_yield
     node._say(f"plan: {plan.describe()}; listening on {args.connect} ({args.autopilot})")

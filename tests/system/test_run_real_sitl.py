@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -140,3 +141,82 @@ def test_a_parameter_px4_never_confirms_stops_the_run_before_flight(
     assert "UDT_NO_SUCH not read back" in comp["abort_reason"], comp
     assert comp["params_read_back"] == pytest.approx(known, rel=1e-6)  # the rest did come
     assert "TAKEOFF" not in [t["phase"] for t in comp["transitions"]]
+
+
+@ARDUPILOT
+@pytest.mark.parametrize("signing", [True, False], ids=["signed", "unsigned"])
+def test_ardupilot_signs_and_refuses_a_strangers_unsigned_disarm(
+    signing: bool, tmp_path: Path
+) -> None:
+    # issue 13 item 3: the companion gives ArduPilot the run's key (SETUP_SIGNING), after which
+    # ArduPilot signs on every link and refuses unsigned frames on all but SERIAL0 (the
+    # companion's). A stranger on SERIAL1 (the GCS port) sees signed frames and its unsigned
+    # force-disarm and LAND during the push change nothing: the mission ends DONE. With
+    # --no-signing the same two commands are obeyed, as ArduPilot does without a key.
+    import socket
+    import threading
+
+    from pymavlink.dialects.v20 import common as mav
+
+    from udt_sitl.launcher import Stack
+
+    seen: dict[str, Any] = {"signed": 0, "frames": 0}
+    stop = threading.Event()
+
+    def stranger(port: int) -> None:
+        rx = mav.MAVLink(None, 77, 1)
+        rx.robust_parsing = True
+        tx = mav.MAVLink(None, 77, 1)
+        with socket.create_connection(("127.0.0.1", port), timeout=10.0) as s:
+            s.settimeout(0.2)
+            while not stop.is_set():
+                try:
+                    data = s.recv(65536)
+                except TimeoutError:
+                    continue
+                if not data:
+                    return
+                for m in rx.parse_buffer(data) or []:
+                    if m.get_type() == "BAD_DATA":
+                        continue
+                    seen["frames"] += 1
+                    seen["signed"] += bool(m.get_header().incompat_flags & 1)
+                if seen.get("phase") and "sent" not in seen:
+                    # MAV_CMD_COMPONENT_ARM_DISARM 0 with 21196 (force), then LAND (mode 9)
+                    for cmd in (
+                        mav.MAVLink_command_long_message(1, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0),
+                        mav.MAVLink_command_long_message(1, 1, 176, 0, 1, 9, 0, 0, 0, 0, 0),
+                    ):
+                        s.sendall(cmd.pack(tx))
+                    seen["sent"] = seen["phase"]
+
+    threads: list[threading.Thread] = []
+
+    def during(st: Stack) -> None:
+        if not threads and st.sitl is not None and st.phase == "TAKEOFF":
+            th = threading.Thread(target=stranger, args=(st.sitl.gcs_port,), daemon=True)
+            th.start()
+            threads.append(th)
+        if st.phase == "HOLD":
+            seen["phase"] = st.phase
+
+    s = apply_overrides(load_case(3), duration_s=DURATION_S)
+    try:
+        res = run(s, tmp_path / "aprun", autopilot="ardupilot", realtime=True,
+                  speed=ARDUPILOT_SPEED, record=False, wall_timeout_s=600.0, during=during,
+                  signing=signing)  # fmt: skip
+    finally:
+        stop.set()
+        for th in threads:
+            th.join(timeout=10)
+    comp = json.loads((res.out_dir / "companion.json").read_text())
+    assert seen.get("sent") == "HOLD", seen
+    if not signing:
+        assert not res.summary["signed"] and seen["signed"] == 0, seen
+        assert not res.summary["mission_ok"], "an unsigned stranger's disarm was not obeyed"
+        return
+    assert res.summary["signed"] and comp["signing_setups"] >= 1, comp
+    # every frame ArduPilot sent the stranger was signed (it connected in TAKEOFF, long after
+    # the key): SERIAL1 sends its 1 Hz HEARTBEAT and the status texts until a GCS asks for more
+    assert seen["frames"] >= 10 and seen["signed"] == seen["frames"], seen
+    assert res.summary["mission_ok"], comp.get("abort_reason")
