@@ -231,6 +231,8 @@ class OffboardNode:
         self.last_status = ""  # the autopilot's last STATUSTEXT, at the sim time it came
         self.last_status_t_us = -1
         self.imu_jumps = 0  # IMU samples dropped for a forward jump of their time stamp
+        self.imu_stale = 0  # IMU samples dropped for a time stamp before the last one
+        self.imu_nonfinite = 0  # IMU samples dropped for a non-finite value
         self._jump_run: list[int] = []
         self._t_origin_us = -(10**12)
         self._mocap_t_us: int | None = None
@@ -384,9 +386,14 @@ class OffboardNode:
     def _on_imu(self, msg: Any) -> None:
         t_us = int(msg.time_usec) if hasattr(msg, "time_usec") else 1000 * int(msg.time_boot_ms)
         if t_us < self.t_us:
-            return  # a stale or duplicated sample: one step per new IMU time
+            self.imu_stale += 1
+            return  # a stale or reordered sample: one step per new IMU time
         if self.imu_count and t_us - self.t_us > IMU_MAX_STEP_US and not self._resync(t_us):
             return  # a forward jump (a forged sample) is not the autopilot's clock
+        acc, gyr = self.d.imu(msg)
+        if not math.isfinite(acc[0] + acc[1] + acc[2] + gyr[0] + gyr[1] + gyr[2]):
+            self.imu_nonfinite += 1
+            return  # the observer and the clock must not take it
         self.imu_count += 1
         self.t_us = t_us
         # Any fresh IMU sample proves the link as well as a heartbeat does; on a lossy radio
@@ -394,7 +401,6 @@ class OffboardNode:
         if self._hb_pending or self.hb.seen:
             self.hb.feed(t_us)
             self._hb_pending = False
-        acc, gyr = self.d.imu(msg)
         self.step(t_us, acc, gyr)
 
     def _resync(self, t_us: int) -> bool:
@@ -708,6 +714,8 @@ class OffboardNode:
             "steps": self.steps,
             "keepalives": self.keepalives,
             "imu_jumps_dropped": self.imu_jumps,
+            "imu_stale_dropped": self.imu_stale,
+            "imu_nonfinite_dropped": self.imu_nonfinite,
             "unsigned_heartbeats_ignored": self.unsigned_heartbeats,
             "signing_setups": self.signing_setups,
             "mocap_forwarded": self.mocap_forwarded,

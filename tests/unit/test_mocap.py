@@ -182,3 +182,21 @@ def test_the_companion_drops_a_forward_jump_of_the_imu_clock_unless_it_persists(
     for t in later:
         node._on_imu(imu(t))
     assert stepped[3:] == later[offboard.IMU_RESYNC_SAMPLES - 1 :]
+
+
+def test_the_companion_drops_and_counts_stale_and_non_finite_imu_samples(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    s = load_case(3)
+    node = OffboardNode(s, plan_mission(s), _Recorder(), Px4Dialect(), "px4")  # type: ignore[arg-type]
+    stepped: list[int] = []
+    monkeypatch.setattr(node, "step", lambda t, a, g: stepped.append(t))
+
+    def imu(t_us: int, gx: float = 0.0) -> Any:
+        return mavlink2.MAVLink_highres_imu_message(t_us, 0, 0, -9.8, gx, *([0.0] * 9), 0x1FFF, 0)
+
+    for m in (imu(1_000_000), imu(996_000), imu(1_004_000, math.nan), imu(1_004_000)):
+        node._on_imu(m)
+    # the one back in time and the NaN gyro are dropped, counted, and move no clock
+    assert stepped == [1_000_000, 1_004_000]
+    assert (node.imu_stale, node.imu_nonfinite, node.t_us) == (1, 1, 1_004_000)
