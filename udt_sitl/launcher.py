@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import fcntl
+import hashlib
 import json
 import math
 import os
@@ -252,11 +253,20 @@ class Stack:
         #: command line and to ArduPilot by the companion (SETUP_SIGNING); the PX4 build here
         #: has no signing (README)
         self.signing_key: Path | None = None
+        self.signing_passphrase: Path | None = None
         if signing and autopilot in ("sim", "ardupilot"):
+            # the key is SHA-256 of a passphrase, as MAVProxy's `signing key PASSPHRASE` and
+            # QGroundControl make it: a ground station given the passphrase signs with it
+            passphrase = secrets.token_urlsafe(24)
             self.signing_key = self.out / "signing.key"
-            fd = os.open(self.signing_key, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-            with os.fdopen(fd, "w") as kf:
-                kf.write(secrets.token_hex(32) + "\n")
+            self.signing_passphrase = self.out / "signing.passphrase"
+            for path, text in (
+                (self.signing_key, hashlib.sha256(passphrase.encode()).hexdigest()),
+                (self.signing_passphrase, passphrase),
+            ):
+                fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+                with os.fdopen(fd, "w") as kf:
+                    kf.write(text + "\n")
         #: PX4 (in full lockstep, or paced: asked for more speed than the machine has, a paced
         #: run is an unpaced one): the plant also keeps within two control periods of the
         #: the companion's clock to the plant (sim/companion_gate.py): with PX4 the plant is
@@ -302,7 +312,11 @@ class Stack:
                 f"PX4's GCS link sends to udp 14550 (listens on {self.sitl.gcs_local_port}): "
                 "mavproxy.py --master=udpin:127.0.0.1:14550"
             )
-        key = f", signed with {self.signing_key}" if self.signing_key is not None else ""
+        key = (
+            f", signed (MAVProxy: signing key $(cat {self.signing_passphrase}))"
+            if self.signing_passphrase is not None
+            else ""
+        )
         if isinstance(self.sitl, ArduPilotSitl):
             return f"ArduPilot serves tcp:127.0.0.1:{self.sitl.gcs_port} (SERIAL1){key}"
         return f"udt-autopilot's GCS link sends to {self.gcs_url}{key}"
