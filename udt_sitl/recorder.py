@@ -27,10 +27,38 @@ import numpy as np
 from firmware_interface.frames import quat_to_rot
 from firmware_interface.scenario import Scenario
 
-FORCE_ARROW_M_PER_N = 0.1  # arrow length per newton in the 3-D view
+FORCE_ARROW_M_PER_N = 0.25  # arrow length per newton in the 3-D view (said in its legend)
+FORCE_ARROW_RADIUS_M = 0.012
 TIMELINE = "sim_time"
+#: the vehicle's trail in the 3-D view: the last TRAIL_S of its path, a point every TRAIL_DT_US,
+#: logged once per TRAIL_EVERY_US (so its size grows with the run's length, not its square)
+TRAIL_S = 30.0
+TRAIL_DT_US = 100_000
+TRAIL_EVERY_US = 1_000_000
+#: where the mission's phases go as state changes (a StateTimelineView under the plots)
+PHASE_ENTITY = "/mission/phase"
 
-#: (entity, label) of the plots the blueprint shows
+# Colours (RGB) and names the blueprint gives the series and the arrows: one hue per quantity
+# (true: red, estimated: blue, desired: green), the second estimate and setpoints lighter.
+TRUE_RGB = (220, 50, 50)
+EST_RGB = (40, 120, 230)
+EST2_RGB = (150, 110, 220)
+DES_RGB = (30, 170, 70)
+TRAIL_RGB = (240, 200, 40)
+
+#: entity -> (label, colour, width) of the plots the blueprint shows
+SERIES_STYLE: dict[str, tuple[str, tuple[int, int, int], float]] = {
+    "/plant/truth/force_e/z": ("true (plant)", TRUE_RGB, 2.0),
+    "/companion/force_est_n": ("Kalman estimate", EST_RGB, 1.5),
+    "/companion/force_est_hybrid_n": ("hybrid estimate", EST2_RGB, 1.0),
+    "/companion/force_des_n": ("desired", DES_RGB, 2.5),
+    "/plant/truth/thrust_n": ("rotor thrust (plant)", TRUE_RGB, 1.5),
+    "/companion/thrust_sp_n": ("thrust setpoint (companion)", DES_RGB, 3.0),
+    "/plant/truth/roll_deg": ("roll (plant)", TRUE_RGB, 1.5),
+    "/companion/roll_sp_deg": ("roll setpoint", DES_RGB, 2.5),
+    "/plant/truth/joint_deg": ("joint alpha (plant)", (230, 140, 30), 1.5),
+    "/companion/alpha_sp_deg": ("joint setpoint", (20, 150, 150), 2.5),
+}
 FORCE_SERIES = (
     "/companion/force_des_n",
     "/companion/force_est_n",
@@ -44,6 +72,14 @@ ANGLE_SERIES = (
     "/plant/truth/joint_deg",
     "/companion/alpha_sp_deg",
 )
+LEGEND = """**3-D view.** Force arrows at the tool tip, {scale:g} m per newton:
+- red: the true contact force (plant)
+- blue: the Kalman estimate (companion)
+- green: the desired force f_E^d = {f_des:.3f} N along the surface normal
+
+Yellow line: the vehicle's path (the last {trail:g} s). Orange sphere: the tool tip;
+yellow dot: the contact point while the tip touches the surface.
+Plots share the sim_time axis; the strip above them shows the mission phase."""
 
 
 class Recorder:
@@ -70,7 +106,13 @@ class Recorder:
         self._last_pose: tuple[int, list[float], list[float]] | None = None
         self._last_contact_w: list[float] | None = None
         self.records = 0
+        from udt_sitl.summary import desired_pose
+
+        self.f_des = float(desired_pose(scenario).force_n)
+        self._trail: list[tuple[int, list[float]]] = []  # (t, position) every TRAIL_DT_US
+        self._trail_logged_us = -(1 << 62)
         self._static_scene()
+        self._styles()
         self._blueprint()
 
     def _sinks(self, spawn: bool) -> None:
@@ -121,11 +163,15 @@ class Recorder:
             pts.append(
                 [v.rotor_arm_m * math.cos(a), -v.rotor_arm_m * math.sin(a), v.rotor_height_m]
             )
-            colors.append([40, 200, 40] if ccw else [220, 60, 60])
+            colors.append([170, 170, 170] if ccw else [110, 110, 110])
         self.rec.log(
             "world/body/rotors",
             rr.Points3D(
-                pts, radii=v.rotor_radius_m, colors=colors, labels=["M1", "M2", "M3", "M4"]
+                pts,
+                radii=v.rotor_radius_m,
+                colors=colors,
+                labels=["M1", "M2", "M3", "M4"],
+                show_labels=False,  # four labels on a 0.25 m frame overlap; hover shows them
             ),
             static=True,
         )
@@ -155,28 +201,73 @@ class Recorder:
             static=True,
         )
 
+    def _styles(self) -> None:
+        """Labels, colours and widths of the plotted series, and the legend text."""
+        rr = self.rr
+        for path, (label, rgb, width) in SERIES_STYLE.items():
+            self.rec.log(path, rr.SeriesLines(names=label, colors=[rgb], widths=width), static=True)
+        self.rec.log(
+            "legend",
+            rr.TextDocument(
+                LEGEND.format(scale=FORCE_ARROW_M_PER_N, f_des=self.f_des, trail=TRAIL_S),
+                media_type=rr.MediaType.MARKDOWN,
+            ),
+            static=True,
+        )
+
+    def _camera(self) -> tuple[list[float], list[float]]:
+        """(eye, target): looking at the midpoint of take-off and the planned contact, from the
+        side, far enough to hold both with the vehicle's 0.5 m arm in view."""
+        s = self.scenario
+        contact = np.array(s.surface.point_w, dtype=float)
+        start = np.array([0.0, 0.0, s.mission.takeoff_alt_m])
+        target = 0.5 * (contact + start)
+        span = max(1.0, float(np.linalg.norm(contact - start)))
+        eye = target + np.array([2.2 * span, -0.4 * span, 0.6 * span])
+        return eye.tolist(), target.tolist()
+
     def _blueprint(self) -> None:
         import rerun.blueprint as rrb
 
+        f = self.f_des
+        eye, target = self._camera()
+        linked = rrb.TimeAxis(link=rrb.components.LinkAxis.LinkToGlobal)
+
+        def plot(name: str, contents: list[str], y: tuple[float, float] | None = None) -> Any:
+            return rrb.TimeSeriesView(
+                name=name,
+                contents=contents,
+                axis_x=linked,
+                axis_y=rrb.ScalarAxis(range=y, zoom_lock=False) if y is not None else None,
+                plot_legend=rrb.PlotLegend(rrb.components.Corner2D.LeftTop),
+            )
+
         bp = rrb.Blueprint(
             rrb.Horizontal(
-                rrb.Spatial3DView(name="scene", origin="/world"),
                 rrb.Vertical(
-                    rrb.TimeSeriesView(
-                        name="contact force along Z_E (N)", contents=list(FORCE_SERIES)
+                    rrb.Spatial3DView(
+                        name="scene (world frame, Z up)",
+                        origin="/world",
+                        eye_controls=rrb.EyeControls3D(position=eye, look_target=target),
                     ),
-                    rrb.TimeSeriesView(name="total thrust (N)", contents=list(THRUST_SERIES)),
-                    rrb.TimeSeriesView(
-                        name="roll and joint angle (deg)", contents=list(ANGLE_SERIES)
-                    ),
-                    rrb.TimeSeriesView(
-                        name="position: truth and the autopilot's estimate (m, W)",
-                        contents=["/plant/truth/pos_w/**", "/companion/ap/pos_w/**"],
+                    rrb.TextDocumentView(name="legend", origin="/legend"),
+                    row_shares=[5, 1],
+                ),
+                rrb.Vertical(
+                    rrb.StateTimelineView(name="mission phase", origin=PHASE_ENTITY),
+                    # the plateau in view: spikes of the estimate at contact would set the range
+                    plot("contact force along Z_E (N)", list(FORCE_SERIES), (-0.3 * f, 1.6 * f)),
+                    plot("total thrust (N)", list(THRUST_SERIES)),
+                    plot("roll and joint angle (deg)", list(ANGLE_SERIES)),
+                    plot(
+                        "position: truth and the autopilot's estimate (m, W)",
+                        ["/plant/truth/pos_w/**", "/companion/ap/pos_w/**"],
                     ),
                     rrb.TextLogView(
                         name="mission phase, autopilot mode and messages",
                         contents=["/companion/phase", "/autopilot/mode", "/companion/statustext"],
                     ),
+                    row_shares=[1, 3, 2, 2, 2, 2],
                 ),
                 column_shares=[3, 2],
             ),
@@ -251,6 +342,8 @@ class Recorder:
                 else rr.TextLogLevel.INFO
             )
             self.rec.log(r["p"], rr.TextLog(text, level=level))
+            if r["p"] == "companion/phase":
+                self.rec.log(PHASE_ENTITY, rr.StateChange(state=r["s"]))
         self._text.clear()
 
     def _scene_columns(self) -> None:
@@ -271,6 +364,7 @@ class Recorder:
                 ),
             )
             self._last_pose = (pos[0][n - 1], pos[1][n - 1], quat[1][n - 1])
+            self._add_trail(pos[0][:n], pos[1][:n])
         joint = self._num.get("plant/truth/joint_rad")
         if joint and joint[0]:
             t = _us(joint[0])
@@ -287,12 +381,22 @@ class Recorder:
         fw = self._num.get("plant/truth/force_w")
         if cp and cp[0]:
             t = _us(cp[0])
+            # a point only while the tip touches (the count of contact points per record)
+            touching = (
+                [int(c) > 0 for c in cnt[1][: len(cp[0])]]
+                if cnt and len(cnt[1]) >= len(cp[0])
+                else [True] * len(cp[0])
+            )
             self.rec.send_columns(
                 "world/contact",
                 indexes=[rr.TimeColumn(TIMELINE, duration=t)],
                 columns=rr.Points3D.columns(
-                    positions=np.asarray(cp[1], dtype=np.float64)
-                ).partition([1] * len(cp[0])),
+                    positions=np.asarray(
+                        [p for p, on in zip(cp[1], touching, strict=True) if on], dtype=np.float64
+                    ).reshape(-1, 3),
+                    radii=np.full(sum(touching), 0.02),
+                    colors=np.tile(TRAIL_RGB, (sum(touching), 1)),
+                ).partition([1 if on else 0 for on in touching]),
             )
             self._last_contact_w = cp[1][-1]
         if fw and fw[0] and cp and cp[0]:
@@ -303,7 +407,12 @@ class Recorder:
             self.rec.send_columns(
                 "world/force/true",
                 indexes=[rr.TimeColumn(TIMELINE, duration=t)],
-                columns=rr.Arrows3D.columns(origins=origins, vectors=vecs).partition([1] * n),
+                columns=rr.Arrows3D.columns(
+                    origins=origins,
+                    vectors=vecs,
+                    colors=np.tile(TRUE_RGB, (n, 1)),
+                    radii=np.full(n, FORCE_ARROW_RADIUS_M),
+                ).partition([1] * n),
             )
         est = self._num.get("companion/force_est_w")
         if est and est[0] and self._last_contact_w is not None:
@@ -315,7 +424,10 @@ class Recorder:
                 "world/force/estimated",
                 indexes=[rr.TimeColumn(TIMELINE, duration=t)],
                 columns=rr.Arrows3D.columns(
-                    origins=origins, vectors=vecs, colors=np.tile([80, 160, 255], (n, 1))
+                    origins=origins,
+                    vectors=vecs,
+                    colors=np.tile(EST_RGB, (n, 1)),
+                    radii=np.full(n, FORCE_ARROW_RADIUS_M),
                 ).partition([1] * n),
             )
         des = self._num.get("companion/force_des_n")
@@ -330,10 +442,28 @@ class Recorder:
                 columns=rr.Arrows3D.columns(
                     origins=np.tile(self._last_contact_w, (n, 1)),
                     vectors=np.outer(mags, nrm) * FORCE_ARROW_M_PER_N,
-                    colors=np.tile([120, 255, 120], (n, 1)),
+                    colors=np.tile(DES_RGB, (n, 1)),
+                    radii=np.full(n, FORCE_ARROW_RADIUS_M),
                 ).partition([1] * n),
             )
-        del cnt  # the contact count is plotted as its own series
+
+    def _add_trail(self, ts: list[int], ps: list[Any]) -> None:
+        """The vehicle's path: a point every TRAIL_DT_US; the last TRAIL_S of it logged as one
+        line strip once every TRAIL_EVERY_US of sim time."""
+        rr = self.rr
+        tr = self._trail
+        for t, p in zip(ts, ps, strict=False):
+            if not tr or t - tr[-1][0] >= TRAIL_DT_US:
+                tr.append((t, p))
+            if t - self._trail_logged_us >= TRAIL_EVERY_US and len(tr) >= 2:
+                self._trail_logged_us = t
+                keep = [q for tq, q in tr if t - tq <= TRAIL_S * 1e6]
+                del tr[: len(tr) - len(keep)]
+                self.rec.set_time(TIMELINE, duration=np.timedelta64(int(t), "us"))
+                self.rec.log(
+                    "world/trail",
+                    rr.LineStrips3D([keep], radii=0.006, colors=[TRAIL_RGB]),
+                )
 
     def close(self) -> None:
         self.flush()

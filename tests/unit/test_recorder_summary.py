@@ -108,13 +108,17 @@ def test_recording_read_back(tmp_path: Path) -> None:
     store = rr_chunk.RrdReader(str(rrd)).store()
     entities: dict[str, int] = {}
     values: dict[str, list[float]] = {}
+    columns: dict[str, dict[str, list[Any]]] = {}
     for chunk in store.stream():
+        rb = chunk.to_record_batch()
         entities[chunk.entity_path] = entities.get(chunk.entity_path, 0) + chunk.num_rows
-        if chunk.entity_path == "/plant/truth/force_e/z":
-            rb = chunk.to_record_batch()
-            col = next(k for k in rb.schema.names if k.startswith("Scalars"))
+        cols = columns.setdefault(chunk.entity_path, {})
+        for name in rb.schema.names:
+            if ":" in name:
+                cols.setdefault(name, []).extend(rb.column(name).to_pylist())
+        if chunk.entity_path == "/plant/truth/force_e/z" and "Scalars:scalars" in rb.schema.names:
             values.setdefault("f", []).extend(
-                float(np.ravel(x)[0]) for x in rb.column(col).to_pylist()
+                float(np.ravel(x)[0]) for x in rb.column("Scalars:scalars").to_pylist()
             )
             assert "sim_time" in chunk.timeline_names
     for e in (
@@ -130,10 +134,33 @@ def test_recording_read_back(tmp_path: Path) -> None:
         "/companion/force_est_n",
         "/plant/truth/thrust_n",
         "/plant/truth/roll_deg",
+        "/mission/phase",
+        "/world/trail",
+        "/legend",
     ):
         assert e in entities, f"{e} missing from the recording"
     assert entities["/world/body"] == 1000  # one pose per plant record
     assert entities["/companion/phase"] == 7
+    # the blueprint's strip of phases: one state change per phase, in order
+    assert [np.ravel(x)[0] for x in columns["/mission/phase"]["StateChange:state"]] == [
+        "WAIT_HEARTBEAT", "TAKEOFF", "APPROACH", "INTERACT", "HOLD", "RETREAT", "DONE",
+    ]  # fmt: skip
+    # human labels and one colour per quantity on the plots (issue 16)
+    names = {
+        e: np.ravel(columns[e]["SeriesLines:names"][0])[0]
+        for e in ("/plant/truth/force_e/z", "/companion/force_est_n", "/companion/force_des_n")
+    }
+    assert names == {
+        "/plant/truth/force_e/z": "true (plant)",
+        "/companion/force_est_n": "Kalman estimate",
+        "/companion/force_des_n": "desired",
+    }
+    colours = {str(columns[e]["SeriesLines:colors"][0]) for e in names}
+    assert len(colours) == 3
+    # the contact marker only while the tip touches: 8.0 <= t < 16.5 s of the 50 Hz records
+    assert sum(1 for x in columns["/world/contact"]["Points3D:positions"] if x) == 425
+    # the trail: from its second point (0.1 s) on, once per sim second: 0.1, 1.1, ..., 19.1 s
+    assert entities["/world/trail"] == 20
     f = np.asarray(values["f"])
     assert f.size == 1000 and f.max() == pytest.approx(
         float(desired_pose(load_case(3)).force_n), rel=1e-12
