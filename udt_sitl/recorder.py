@@ -29,6 +29,9 @@ from firmware_interface.scenario import Scenario
 
 FORCE_ARROW_M_PER_N = 0.25  # arrow length per newton in the 3-D view (said in its legend)
 FORCE_ARROW_RADIUS_M = 0.012
+#: the true, estimated and desired arrows coincide in HOLD: each is drawn this far (m) from the
+#: contact point along the surface, across the view, so the three stand side by side
+ARROW_OFFSET_M = {"true": 0.0, "estimated": 0.04, "desired": -0.04}
 TIMELINE = "sim_time"
 #: the vehicle's trail in the 3-D view: the last TRAIL_S of its path, a point every TRAIL_DT_US,
 #: logged once per TRAIL_EVERY_US (so its size grows with the run's length, not its square)
@@ -58,6 +61,13 @@ SERIES_STYLE: dict[str, tuple[str, tuple[int, int, int], float]] = {
     "/companion/roll_sp_deg": ("roll setpoint", DES_RGB, 2.5),
     "/plant/truth/joint_deg": ("joint alpha (plant)", (230, 140, 30), 1.5),
     "/companion/alpha_sp_deg": ("joint setpoint", (20, 150, 150), 2.5),
+    # position: one hue per axis, the truth strong and the autopilot's estimate light
+    "/plant/truth/pos_w/x": ("x (plant)", (220, 50, 50), 2.0),
+    "/plant/truth/pos_w/y": ("y (plant)", (30, 170, 70), 2.0),
+    "/plant/truth/pos_w/z": ("z (plant)", (40, 120, 230), 2.0),
+    "/companion/ap/pos_w/x": ("x (autopilot)", (250, 160, 160), 1.0),
+    "/companion/ap/pos_w/y": ("y (autopilot)", (150, 225, 160), 1.0),
+    "/companion/ap/pos_w/z": ("z (autopilot)", (150, 190, 250), 1.0),
 }
 FORCE_SERIES = (
     "/companion/force_des_n",
@@ -72,14 +82,10 @@ ANGLE_SERIES = (
     "/plant/truth/joint_deg",
     "/companion/alpha_sp_deg",
 )
-LEGEND = """**3-D view.** Force arrows at the tool tip, {scale:g} m per newton:
-- red: the true contact force (plant)
-- blue: the Kalman estimate (companion)
-- green: the desired force f_E^d = {f_des:.3f} N along the surface normal
-
-Yellow line: the vehicle's path (the last {trail:g} s). Orange sphere: the tool tip;
-yellow dot: the contact point while the tip touches the surface.
-Plots share the sim_time axis; the strip above them shows the mission phase."""
+LEGEND = """Force arrows ending at the tool tip, {scale:g} m per newton: **red** the true contact force
+(plant, in the middle), **blue** the Kalman estimate (companion), **green** the desired force
+f_E^d = {f_des:.3f} N, side by side. Yellow line: the vehicle's path (last {trail:g} s); yellow
+dot: the contact point while the tip touches. Plots share sim_time; the strip marks the phases."""
 
 
 class Recorder:
@@ -109,6 +115,10 @@ class Recorder:
         from udt_sitl.summary import desired_pose
 
         self.f_des = float(desired_pose(scenario).force_n)
+        # in the plate, across the plate's tilt axis X: the direction a side view sees
+        across = np.cross(np.array(scenario.surface.normal_w), [1.0, 0.0, 0.0])
+        across /= np.linalg.norm(across)
+        self._offset = {k: d * across for k, d in ARROW_OFFSET_M.items()}
         self._trail: list[tuple[int, list[float]]] = []  # (t, position) every TRAIL_DT_US
         self._trail_logged_us = -(1 << 62)
         self._static_scene()
@@ -142,7 +152,7 @@ class Recorder:
                 centers=[centre],
                 half_sizes=[half],
                 quaternions=[rr.Quaternion(xyzw=q_xyzw)],
-                colors=[[120, 160, 200, 90]],
+                colors=[[120, 160, 200, 60]],
                 fill_mode="solid",
             ),
             static=True,
@@ -221,9 +231,9 @@ class Recorder:
         s = self.scenario
         contact = np.array(s.surface.point_w, dtype=float)
         start = np.array([0.0, 0.0, s.mission.takeoff_alt_m])
-        target = 0.5 * (contact + start)
+        target = 0.7 * contact + 0.3 * start
         span = max(1.0, float(np.linalg.norm(contact - start)))
-        eye = target + np.array([2.2 * span, -0.4 * span, 0.6 * span])
+        eye = target + np.array([2.4 * span, -0.9 * span, 0.5 * span])
         return eye.tolist(), target.tolist()
 
     def _blueprint(self) -> None:
@@ -251,7 +261,7 @@ class Recorder:
                         eye_controls=rrb.EyeControls3D(position=eye, look_target=target),
                     ),
                     rrb.TextDocumentView(name="legend", origin="/legend"),
-                    row_shares=[5, 1],
+                    row_shares=[6, 1],
                 ),
                 rrb.Vertical(
                     rrb.StateTimelineView(name="mission phase", origin=PHASE_ENTITY),
@@ -402,8 +412,10 @@ class Recorder:
         if fw and fw[0] and cp and cp[0]:
             n = min(len(fw[0]), len(cp[1]))
             t = _us(fw[0][:n])
-            origins = np.asarray(cp[1][:n], dtype=np.float64)
             vecs = np.asarray(fw[1][:n], dtype=np.float64) * FORCE_ARROW_M_PER_N
+            # each arrow ends at the contact point (the push it draws comes from the tool side,
+            # in front of the plate)
+            origins = np.asarray(cp[1][:n], dtype=np.float64) - vecs + self._offset["true"]
             self.rec.send_columns(
                 "world/force/true",
                 indexes=[rr.TimeColumn(TIMELINE, duration=t)],
@@ -414,12 +426,15 @@ class Recorder:
                     radii=np.full(n, FORCE_ARROW_RADIUS_M),
                 ).partition([1] * n),
             )
-        est = self._num.get("companion/force_est_w")
+        # the companion estimates the force along the surface normal Z_E (its force loop's input)
+        est = self._num.get("companion/force_est_n")
         if est and est[0] and self._last_contact_w is not None:
+            nrm = np.array(self.scenario.surface.normal_w)
             n = len(est[0])
             t = _us(est[0])
-            origins = np.tile(self._last_contact_w, (n, 1))
-            vecs = np.asarray(est[1], dtype=np.float64) * FORCE_ARROW_M_PER_N
+            mags = np.asarray([float(x) for x in est[1]], dtype=np.float64)
+            vecs = np.outer(mags, nrm) * FORCE_ARROW_M_PER_N
+            origins = np.tile(self._last_contact_w, (n, 1)) - vecs + self._offset["estimated"]
             self.rec.send_columns(
                 "world/force/estimated",
                 indexes=[rr.TimeColumn(TIMELINE, duration=t)],
@@ -440,7 +455,9 @@ class Recorder:
                 "world/force/desired",
                 indexes=[rr.TimeColumn(TIMELINE, duration=t)],
                 columns=rr.Arrows3D.columns(
-                    origins=np.tile(self._last_contact_w, (n, 1)),
+                    origins=np.tile(self._last_contact_w, (n, 1))
+                    - np.outer(mags, nrm) * FORCE_ARROW_M_PER_N
+                    + self._offset["desired"],
                     vectors=np.outer(mags, nrm) * FORCE_ARROW_M_PER_N,
                     colors=np.tile(DES_RGB, (n, 1)),
                     radii=np.full(n, FORCE_ARROW_RADIUS_M),

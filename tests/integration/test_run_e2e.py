@@ -28,6 +28,31 @@ SETTLE_MAX_S = 3.0  # issue 6
 SLIDE_MAX_M = 0.02  # issue 6
 
 
+#: entities the recording's blueprint names (the 3-D view's arrows and trail, the phase strip,
+#: the plots' series, the legend)
+BLUEPRINT_ENTITIES = (
+    "/world/surface",
+    "/world/body",
+    "/world/contact",
+    "/world/trail",
+    "/world/force/true",
+    "/world/force/estimated",
+    "/world/force/desired",
+    "/mission/phase",
+    "/legend",
+    "/plant/truth/force_e/z",
+    "/companion/force_est_n",
+    "/companion/force_est_hybrid_n",
+    "/companion/force_des_n",
+    "/plant/truth/thrust_n",
+    "/companion/thrust_sp_n",
+    "/plant/truth/roll_deg",
+    "/companion/roll_sp_deg",
+    "/plant/truth/joint_deg",
+    "/companion/alpha_sp_deg",
+)
+
+
 def check_interaction(sm: dict[str, Any]) -> None:
     assert sm["mission_ok"], (
         f"mission failed: final phase {sm['final_phase']}, codes {sm['returncodes']}"
@@ -50,7 +75,14 @@ def test_paper_case_closed_loop(case: int, tmp_path: Path) -> None:
     assert abs(sm["force_est_ss_n"] - sm["force_true_ss_n"]) <= 0.05
     assert sm["observer_rms_n"] <= 0.1
     assert (tmp_path / f"case{case}" / "summary.json").is_file()
-    assert (tmp_path / f"case{case}" / "recording.rrd").stat().st_size > 10_000
+    rrd = tmp_path / f"case{case}" / "recording.rrd"
+    assert rrd.stat().st_size > 10_000
+    # what the blueprint shows is in a real run's recording, not only in a synthetic one
+    import rerun.chunk as rc
+
+    seen = {ch.entity_path for ch in rc.RrdReader(str(rrd)).store().stream()}
+    missing = set(BLUEPRINT_ENTITIES) - seen
+    assert not missing, f"the recording lacks {sorted(missing)}"
 
 
 @pytest.mark.parametrize(

@@ -53,7 +53,6 @@ def synthetic_run(tmp_path: Path) -> tuple[Path, list[dict[str, Any]]]:
         plant.log(t, "plant/truth/pos_w", [0.0, 0.2, 1.0])
         plant.log(t, "plant/truth/quat_w_b", [math.cos(-0.0873), math.sin(-0.0873), 0.0, 0.0])
         comp.log(t, "companion/force_est_n", f + 0.01)
-        comp.log(t, "companion/force_est_w", [0.0, 0.87 * f, 0.5 * f])
         comp.log(t, "companion/force_des_n", f_des)
     plant.close()
     comp.close()
