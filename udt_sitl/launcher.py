@@ -884,6 +884,7 @@ def _run_claimed(
         running = wall - (t_run0 - t_wall0)
         summary["rtf_running"] = summary["sim_time_s"] / running if running > 0 else float("nan")
     summary["returncodes"] = codes
+    summary["why_not_ok"] = [] if summary["mission_ok"] else why_not_ok(stack, codes)
     summary["lockstep"] = "realtime" if realtime else stack.lockstep
     summary["signed"] = stack.signing_key is not None
     summary["cpus"] = stack.cpus
@@ -1047,6 +1048,27 @@ def print_summary(summary: dict[str, Any]) -> None:
     for k in SUMMARY_LINE_KEYS:
         v = summary.get(k)
         print(f"{k:>18}  {v:.4f}" if isinstance(v, float) else f"{k:>18}  {v}")
+    for why in summary.get("why_not_ok", []):
+        print(f"{'why not ok':>18}  {why}")
+
+
+def why_not_ok(stack: Stack, codes: dict[str, int | None]) -> list[str]:
+    """What ended a failed run, in the programs' own words: the companion's abort reason and,
+    for each program that exited non-zero, its last 'stopped:' line (or its last line)."""
+    out: list[str] = []
+    with contextlib.suppress(OSError, ValueError):
+        comp = json.loads((stack.out / "companion.json").read_text())
+        if comp.get("aborted"):
+            out.append(f"companion aborted: {comp.get('abort_reason', '')}")
+    for name, prog in stack.programs.items():
+        rc = codes.get(name)
+        if rc in (0, None):
+            continue
+        said = [ln for ln in prog.lines if "stopped:" in ln or "error" in ln.lower()]
+        last = (said or prog.lines or ["(no output)"])[-1].strip()
+        how = f"killed by signal {-rc}" if rc < 0 else f"exited {rc}"
+        out.append(f"{name} {how}: {last}")
+    return out
 
 
 def run_from_args(args: argparse.Namespace) -> int:

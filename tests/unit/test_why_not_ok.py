@@ -1,0 +1,30 @@
+"""A failed run says why (issue 12: "it ended mission_ok: false, and no line said why")."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from firmware_interface.scenario import load_case
+from udt_sitl import launcher
+
+
+def test_a_failed_run_names_the_abort_and_each_program_that_stopped(tmp_path: Path) -> None:
+    st = launcher.Stack(load_case(3), tmp_path, autopilot="sim")
+    (tmp_path / "companion.json").write_text(
+        json.dumps({"aborted": True, "abort_reason": "no contact within 12 s of approach"})
+    )
+    st.programs["plant"] = launcher.Program("plant", [])
+    st.programs["plant"].lines = [
+        "udt-sim: listening on tcp:127.0.0.1:4560 (px4)",
+        "udt-sim: stopped: lockstep timeout: no HIL_ACTUATOR_CONTROLS within 3 s",
+        "udt-sim: link: frames_in=10",
+    ]
+    st.programs["companion"] = launcher.Program("companion", [])
+    st.programs["autopilot"] = launcher.Program("autopilot", [])
+    why = launcher.why_not_ok(st, {"plant": 3, "companion": -15, "autopilot": 0})
+    assert why == [
+        "companion aborted: no contact within 12 s of approach",
+        "plant exited 3: udt-sim: stopped: lockstep timeout: no HIL_ACTUATOR_CONTROLS within 3 s",
+        "companion killed by signal 15: (no output)",
+    ]
