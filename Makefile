@@ -12,8 +12,13 @@ $(PY):
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "need $(PYTHON) (Python 3.11) on PATH, or set PYTHON=..."; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 
+# MAVProxy, the ground station of the GCS tests, without the dependencies of its 3-D map
+# module (vtk, opencv: ~850 MB) that a console ground station never imports
+GCS_PKGS := MAVProxy pynmeagps defusedxml
+
 $(STAMP): $(PY) pyproject.toml constraints.txt
 	$(PIP) install -c constraints.txt -e '.[all]'
+	$(PIP) install -c constraints.txt --no-deps $(GCS_PKGS)
 	@touch $(STAMP)
 
 venv: $(STAMP)

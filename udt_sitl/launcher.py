@@ -884,7 +884,7 @@ def _run_claimed(
         running = wall - (t_run0 - t_wall0)
         summary["rtf_running"] = summary["sim_time_s"] / running if running > 0 else float("nan")
     summary["returncodes"] = codes
-    summary["why_not_ok"] = [] if summary["mission_ok"] else why_not_ok(stack, codes)
+    summary["why_not_ok"] = [] if summary["mission_ok"] else why_not_ok(stack, codes, summary)
     summary["lockstep"] = "realtime" if realtime else stack.lockstep
     summary["signed"] = stack.signing_key is not None
     summary["cpus"] = stack.cpus
@@ -1052,10 +1052,23 @@ def print_summary(summary: dict[str, Any]) -> None:
         print(f"{'why not ok':>18}  {why}")
 
 
-def why_not_ok(stack: Stack, codes: dict[str, int | None]) -> list[str]:
-    """What ended a failed run, in the programs' own words: the companion's abort reason and,
-    for each program that exited non-zero, its last 'stopped:' line (or its last line)."""
+def why_not_ok(
+    stack: Stack, codes: dict[str, int | None], summary: dict[str, Any] | None = None
+) -> list[str]:
+    """What ended a failed run, in the programs' own words: the companion's abort reason,
+    the sim-time limit if the run reached it, and for each program that exited non-zero its
+    last 'stopped:' line (or its last line)."""
     out: list[str] = []
+    limit = stack.scenario.run.duration_s
+    if (
+        summary is not None
+        and summary.get("final_phase") != "DONE"
+        and summary.get("sim_time_s", 0.0) >= limit - 1e-6
+    ):
+        out.append(
+            f"the run reached its sim-time limit (run.duration_s = {limit:g} s, --duration) "
+            f"in phase {summary.get('final_phase')}"
+        )
     with contextlib.suppress(OSError, ValueError):
         comp = json.loads((stack.out / "companion.json").read_text())
         if comp.get("aborted"):

@@ -33,6 +33,7 @@ import contextlib
 import json
 import math
 import os
+import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -880,13 +881,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     step_cost: list[float] = []
     cpu0 = time.process_time()
     steps0 = node.steps
+    # SIGTERM (the launcher's stop, systemd's, a container's) ends the run as Ctrl-C does: the
+    # goodbye, the records and companion.json are still written
+    prev_term = signal.signal(signal.SIGTERM, _terminated)
     try:
         rc = _run(node, link, args.wait_timeout, args.silence_timeout, step_cost, mocap_link, clock)
     except KeyboardInterrupt:
         node._say("interrupted")
+    except TerminatedError:
+        node._say(f"terminated (SIGTERM) in phase {node.mission.phase.value}")
+        rc = 128 + signal.SIGTERM
     except LinkError as exc:
         node._say(f"link lost: {exc}")
     finally:
+        signal.signal(signal.SIGTERM, prev_term)
         node.goodbye()
         tap.close()
         link.close()
@@ -909,6 +917,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                 json.dumps(summ, indent=1, allow_nan=False, default=str)
             )
     return rc
+
+
+class TerminatedError(Exception):
+    """SIGTERM arrived."""
+
+
+def _terminated(signum: int, frame: Any) -> None:
+    raise TerminatedError
 
 
 def _no_yield() -> None:

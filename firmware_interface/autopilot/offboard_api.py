@@ -50,6 +50,10 @@ COMPID = 1
 _MAV_TYPE_QUADROTOR = 2
 _MAV_AUTOPILOT_PX4 = 12
 _FORCE_MAGIC = 21196.0
+# MAVLink FTP (https://mavlink.io/en/services/ftp.html): the reply opcodes and the error code
+FTP_OP_ACK = 128
+FTP_OP_NAK = 129
+FTP_ERR_UNKNOWN_COMMAND = 7
 
 # MAV_RESULT
 ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
@@ -270,8 +274,10 @@ class OffboardServer:
         d.on("PARAM_REQUEST_READ", self._on_param_request_read)
         d.on("PARAM_SET", self._on_param_set)
         d.on("ODOMETRY", self._on_odometry)
+        d.on("FILE_TRANSFER_PROTOCOL", self._on_file_transfer)
         self.odometry_fused = 0
         self.odometry_ignored = 0
+        self.ftp_refused = 0  # MAVLink FTP requests answered with a NAK (no FTP here)
         # The streams built as flat wire tuples (framed without a pymavlink object).
         self._flat: dict[int, tuple[_Wire, Callable[[], Flat]]] = {
             M_GLOBAL_POSITION_INT: (_W_GLOBAL_POSITION_INT, self.global_position_int_flat),
@@ -658,6 +664,31 @@ class OffboardServer:
     def _on_timesync(self, msg: Any) -> None:
         if msg.tc1 == 0:
             self.link.send(mav.MAVLink_timesync_message(self.ap.t_us * 1000, msg.ts1))
+
+    def _on_file_transfer(self, msg: Any) -> None:
+        """No MAVLink FTP here (no file system, no MAV_PROTOCOL_CAPABILITY_FTP): every request
+        is answered at once with a NAK, ERR_UnknownCommand, so a ground station that tries FTP
+        first (MAVProxy and QGroundControl fetch parameters that way) falls back to
+        PARAM_REQUEST_LIST instead of timing out."""
+        if msg.target_system not in (0, SYSID) or msg.target_component not in (0, COMPID):
+            return
+        req = bytes(msg.payload[:12])
+        if len(req) < 12:
+            return
+        seq, session, opcode = struct.unpack_from("<HBB", req)
+        if opcode in (FTP_OP_ACK, FTP_OP_NAK):
+            return  # a reply, not a request
+        self.ftp_refused += 1
+        # header: seq + 1, session, opcode NAK, size 1, req_opcode, burst_complete, pad, offset
+        reply = struct.pack(
+            "<HBBBBBBI", (seq + 1) & 0xFFFF, session, FTP_OP_NAK, 1, opcode, 0, 0, 0
+        )
+        reply += bytes([FTP_ERR_UNKNOWN_COMMAND])
+        self.link.send(
+            mav.MAVLink_file_transfer_protocol_message(
+                0, msg.get_srcSystem(), msg.get_srcComponent(), list(reply.ljust(251, b"\x00"))
+            )
+        )
 
     def _param_value(self, name: str, index: int) -> Any:
         v = prm.get_param(self.ap.params, name)

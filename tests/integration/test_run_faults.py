@@ -269,6 +269,9 @@ def test_ctrl_c_stops_the_run_and_leaves_a_readable_recording(tmp_path: Path) ->
     assert (out / "recording.rrd").exists(), (err, sorted(x.name for x in out.iterdir()))
     ents = read_rrd_entities(out / "recording.rrd")
     assert "/world/body" in ents
+    # the companion, stopped with SIGTERM, still wrote its summary (its counters, its phase)
+    comp = json.loads((out / "companion.json").read_text())
+    assert comp["steps"] > 0, comp
 
 
 @pytest.mark.parametrize("signing", [False, True], ids=["unsigned", "signed"])

@@ -28,3 +28,16 @@ def test_a_failed_run_names_the_abort_and_each_program_that_stopped(tmp_path: Pa
         "plant exited 3: udt-sim: stopped: lockstep timeout: no HIL_ACTUATOR_CONTROLS within 3 s",
         "companion killed by signal 15: (no output)",
     ]
+
+
+def test_a_run_that_reaches_its_sim_time_limit_says_so(tmp_path: Path) -> None:
+    st = launcher.Stack(load_case(3), tmp_path, autopilot="sim")
+    limit = st.scenario.run.duration_s
+    st.programs["companion"] = launcher.Program("companion", [])
+    summary = {"final_phase": "DISARM", "sim_time_s": limit}
+    why = launcher.why_not_ok(st, {"plant": 0, "companion": 143}, summary)
+    assert why[0] == (
+        f"the run reached its sim-time limit (run.duration_s = {limit:g} s, --duration) "
+        "in phase DISARM"
+    )
+    assert why[1] == "companion exited 143: (no output)"
