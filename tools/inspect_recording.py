@@ -5,7 +5,7 @@
     .venv/bin/python tools/inspect_recording.py runs/demo/recording.rrd --plot timeline.png
 
 The listing gives every entity with its row count and, for scalar series, the sim-time span
-and value range. ``--plot`` draws the force, thrust and angle series and the mission phases
+and value range, then the file's size per simulated second. ``--plot`` draws the force, thrust and angle series and the mission phases
 from the recording alone (the README's timeline picture).
 """
 
@@ -155,6 +155,13 @@ def main() -> int:
             print(f"{e:<45} {rows[e]:>7} rows  last: {texts[e][-1][1][:60]}")
         else:
             print(f"{e:<45} {rows[e]:>7} rows")
+    # the size at sweep scale: bytes on disk per simulated second
+    span = max((t[-1] for t, _ in sc.values() if t.size), default=0.0)
+    size = a.recording.stat().st_size
+    if span > 0:
+        print(
+            f"{size / 1e6:.2f} MB for {span:.1f} s of sim time: {size / span / 1e3:.0f} kB per sim s"
+        )
     return 0
 
 
