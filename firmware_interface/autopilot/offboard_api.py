@@ -27,6 +27,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
+from pymavlink.mavftp import FtpError
+from pymavlink.mavftp_op import FTP_OP, OP_Ack, OP_Nack
 
 from firmware_interface.autopilot import commander as cmdr
 from firmware_interface.autopilot import params as prm
@@ -47,33 +49,33 @@ __all__ = [
 
 SYSID = 1
 COMPID = 1
-_MAV_TYPE_QUADROTOR = 2
-_MAV_AUTOPILOT_PX4 = 12
+_MAV_TYPE_QUADROTOR = mav.MAV_TYPE_QUADROTOR
+_MAV_AUTOPILOT_PX4 = mav.MAV_AUTOPILOT_PX4
 _FORCE_MAGIC = 21196.0
-# MAVLink FTP (https://mavlink.io/en/services/ftp.html): the reply opcodes and the error code
-FTP_OP_ACK = 128
-FTP_OP_NAK = 129
-FTP_ERR_UNKNOWN_COMMAND = 7
 
 # MAV_RESULT
-ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+ACCEPTED = mav.MAV_RESULT_ACCEPTED
+TEMP_REJECTED = mav.MAV_RESULT_TEMPORARILY_REJECTED
+DENIED = mav.MAV_RESULT_DENIED
+UNSUPPORTED = mav.MAV_RESULT_UNSUPPORTED
+FAILED = mav.MAV_RESULT_FAILED
 
 # Message ids of the streams.
-M_HEARTBEAT = 0
-M_SYS_STATUS = 1
-M_GPS_RAW_INT = 24
-M_ATTITUDE = 30
-M_ATTITUDE_QUATERNION = 31
-M_LOCAL_POSITION_NED = 32
-M_GLOBAL_POSITION_INT = 33
-M_ATTITUDE_TARGET = 83
-M_HIGHRES_IMU = 105
-M_TIMESYNC = 111
-M_AUTOPILOT_VERSION = 148
-M_HOME_POSITION = 242
-M_EXTENDED_SYS_STATE = 245
-M_ODOMETRY = 331
-M_ACTUATOR_OUTPUT_STATUS = 375
+M_HEARTBEAT = mav.MAVLINK_MSG_ID_HEARTBEAT
+M_SYS_STATUS = mav.MAVLINK_MSG_ID_SYS_STATUS
+M_GPS_RAW_INT = mav.MAVLINK_MSG_ID_GPS_RAW_INT
+M_ATTITUDE = mav.MAVLINK_MSG_ID_ATTITUDE
+M_ATTITUDE_QUATERNION = mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
+M_LOCAL_POSITION_NED = mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+M_GLOBAL_POSITION_INT = mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+M_ATTITUDE_TARGET = mav.MAVLINK_MSG_ID_ATTITUDE_TARGET
+M_HIGHRES_IMU = mav.MAVLINK_MSG_ID_HIGHRES_IMU
+M_TIMESYNC = mav.MAVLINK_MSG_ID_TIMESYNC
+M_AUTOPILOT_VERSION = mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+M_HOME_POSITION = mav.MAVLINK_MSG_ID_HOME_POSITION
+M_EXTENDED_SYS_STATE = mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+M_ODOMETRY = mav.MAVLINK_MSG_ID_ODOMETRY
+M_ACTUATOR_OUTPUT_STATUS = mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS
 
 #: PX4's onboard-link defaults (PROTOCOLS.md section 2) plus what MAVSDK and the companion use.
 ONBOARD_RATES_HZ: dict[int, float] = {
@@ -672,21 +674,16 @@ class OffboardServer:
         PARAM_REQUEST_LIST instead of timing out."""
         if msg.target_system not in (0, SYSID) or msg.target_component not in (0, COMPID):
             return
-        req = bytes(msg.payload[:12])
-        if len(req) < 12:
-            return
-        seq, session, opcode = struct.unpack_from("<HBB", req)
-        if opcode in (FTP_OP_ACK, FTP_OP_NAK):
+        seq, session, opcode = struct.unpack_from("<HBB", bytes(msg.payload[:4]))
+        if opcode in (OP_Ack, OP_Nack):
             return  # a reply, not a request
         self.ftp_refused += 1
-        # header: seq + 1, session, opcode NAK, size 1, req_opcode, burst_complete, pad, offset
-        reply = struct.pack(
-            "<HBBBBBBI", (seq + 1) & 0xFFFF, session, FTP_OP_NAK, 1, opcode, 0, 0, 0
-        )
-        reply += bytes([FTP_ERR_UNKNOWN_COMMAND])
+        err = bytearray([FtpError.UnknownCommand])
+        nak = FTP_OP((seq + 1) & 0xFFFF, session, OP_Nack, 1, opcode, 0, 0, err)
+        payload = list(bytes(nak.pack()).ljust(251, b"\x00"))
         self.link.send(
             mav.MAVLink_file_transfer_protocol_message(
-                0, msg.get_srcSystem(), msg.get_srcComponent(), list(reply.ljust(251, b"\x00"))
+                0, msg.get_srcSystem(), msg.get_srcComponent(), payload
             )
         )
 
