@@ -118,9 +118,13 @@ def test_mavproxy_on_udt_autopilots_gcs_link(tmp_path: Path) -> None:
             gcs.append(MavProxy(f"udpin:127.0.0.1:{port}", tmp_path / "mavproxy", phrase))
 
     try:
+        # paced (2x real time): a ground station needs wall time to find the vehicle and
+        # download the parameters, and in full lockstep the mission is over in ~6 s of it
         res = run(
             load_case(3),
             out,
+            realtime=True,
+            speed=2.0,
             record=False,
             gcs=f"udpout:127.0.0.1:{port}",
             during=during,
