@@ -881,16 +881,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     step_cost: list[float] = []
     cpu0 = time.process_time()
     steps0 = node.steps
-    # SIGTERM (the launcher's stop, systemd's, a container's) ends the run as Ctrl-C does: the
-    # goodbye, the records and companion.json are still written
+    # SIGTERM (the launcher's stop, systemd's, a container's) leaves through the finally
+    # block, as in udt-sim and udt-autopilot: the goodbye, the records and companion.json
     prev_term = signal.signal(signal.SIGTERM, _terminated)
     try:
         rc = _run(node, link, args.wait_timeout, args.silence_timeout, step_cost, mocap_link, clock)
     except KeyboardInterrupt:
         node._say("interrupted")
-    except TerminatedError:
-        node._say(f"terminated (SIGTERM) in phase {node.mission.phase.value}")
-        rc = 128 + signal.SIGTERM
     except LinkError as exc:
         node._say(f"link lost: {exc}")
     finally:
@@ -919,12 +916,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     return rc
 
 
-class TerminatedError(Exception):
-    """SIGTERM arrived."""
-
-
-def _terminated(signum: int, frame: Any) -> None:
-    raise TerminatedError
+def _terminated(signum: int, frame: object) -> None:
+    raise SystemExit(128 + signum)
 
 
 def _no_yield() -> None:
