@@ -48,6 +48,7 @@ EST_RGB = (40, 120, 230)
 EST2_RGB = (150, 110, 220)
 DES_RGB = (30, 170, 70)
 TRAIL_RGB = (240, 200, 40)
+ARROW_RGB = {"true": TRUE_RGB, "estimated": EST_RGB, "desired": DES_RGB}
 
 #: entity -> (label, colour, width) of the plots the blueprint shows
 SERIES_STYLE: dict[str, tuple[str, tuple[int, int, int], float]] = {
@@ -411,58 +412,38 @@ class Recorder:
             self._last_contact_w = cp[1][-1]
         if fw and fw[0] and cp and cp[0]:
             n = min(len(fw[0]), len(cp[1]))
-            t = _us(fw[0][:n])
-            vecs = np.asarray(fw[1][:n], dtype=np.float64) * FORCE_ARROW_M_PER_N
-            # each arrow ends at the contact point (the push it draws comes from the tool side,
-            # in front of the plate)
-            origins = np.asarray(cp[1][:n], dtype=np.float64) - vecs + self._offset["true"]
-            self.rec.send_columns(
-                "world/force/true",
-                indexes=[rr.TimeColumn(TIMELINE, duration=t)],
-                columns=rr.Arrows3D.columns(
-                    origins=origins,
-                    vectors=vecs,
-                    colors=np.tile(TRUE_RGB, (n, 1)),
-                    radii=np.full(n, FORCE_ARROW_RADIUS_M),
-                ).partition([1] * n),
-            )
-        # the companion estimates the force along the surface normal Z_E (its force loop's input)
-        est = self._num.get("companion/force_est_n")
-        if est and est[0] and self._last_contact_w is not None:
-            nrm = np.array(self.scenario.surface.normal_w)
-            n = len(est[0])
-            t = _us(est[0])
-            mags = np.asarray([float(x) for x in est[1]], dtype=np.float64)
-            vecs = np.outer(mags, nrm) * FORCE_ARROW_M_PER_N
-            origins = np.tile(self._last_contact_w, (n, 1)) - vecs + self._offset["estimated"]
-            self.rec.send_columns(
-                "world/force/estimated",
-                indexes=[rr.TimeColumn(TIMELINE, duration=t)],
-                columns=rr.Arrows3D.columns(
-                    origins=origins,
-                    vectors=vecs,
-                    colors=np.tile(EST_RGB, (n, 1)),
-                    radii=np.full(n, FORCE_ARROW_RADIUS_M),
-                ).partition([1] * n),
-            )
-        des = self._num.get("companion/force_des_n")
-        if des and des[0] and self._last_contact_w is not None:
-            nrm = np.array(self.scenario.surface.normal_w)
-            n = len(des[0])
-            t = _us(des[0])
-            mags = np.asarray([float(x) for x in des[1]], dtype=np.float64)
-            self.rec.send_columns(
-                "world/force/desired",
-                indexes=[rr.TimeColumn(TIMELINE, duration=t)],
-                columns=rr.Arrows3D.columns(
-                    origins=np.tile(self._last_contact_w, (n, 1))
-                    - np.outer(mags, nrm) * FORCE_ARROW_M_PER_N
-                    + self._offset["desired"],
-                    vectors=np.outer(mags, nrm) * FORCE_ARROW_M_PER_N,
-                    colors=np.tile(DES_RGB, (n, 1)),
-                    radii=np.full(n, FORCE_ARROW_RADIUS_M),
-                ).partition([1] * n),
-            )
+            vecs = np.asarray(fw[1][:n], dtype=np.float64)
+            self._arrows("true", fw[0][:n], np.asarray(cp[1][:n], dtype=np.float64), vecs)
+        # the companion's estimate and setpoint are along the surface normal Z_E (its force
+        # loop's input and goal), drawn at the last contact point
+        nrm = np.array(self.scenario.surface.normal_w)
+        for key, path in (
+            ("estimated", "companion/force_est_n"),
+            ("desired", "companion/force_des_n"),
+        ):
+            col = self._num.get(path)
+            if col and col[0] and self._last_contact_w is not None:
+                mags = np.asarray([float(x) for x in col[1]], dtype=np.float64)
+                tips = np.tile(self._last_contact_w, (len(mags), 1))
+                self._arrows(key, col[0], tips, np.outer(mags, nrm))
+
+    def _arrows(self, key: str, ts: list[Any], tips: np.ndarray, force_n: np.ndarray) -> None:
+        """Force arrows of one kind (ARROW_RGB[key]) at sim times ``ts``, each ending at its
+        tip (the push comes from the tool side, in front of the plate), set off along the
+        plate by ARROW_OFFSET_M[key]."""
+        rr = self.rr
+        n = len(force_n)
+        vecs = force_n * FORCE_ARROW_M_PER_N
+        self.rec.send_columns(
+            f"world/force/{key}",
+            indexes=[rr.TimeColumn(TIMELINE, duration=_us(ts))],
+            columns=rr.Arrows3D.columns(
+                origins=tips - vecs + self._offset[key],
+                vectors=vecs,
+                colors=np.tile(ARROW_RGB[key], (n, 1)),
+                radii=np.full(n, FORCE_ARROW_RADIUS_M),
+            ).partition([1] * n),
+        )
 
     def _add_trail(self, ts: list[int], ps: list[Any]) -> None:
         """The vehicle's path: a point every TRAIL_DT_US; the last TRAIL_S of it logged as one
