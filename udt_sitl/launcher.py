@@ -1052,19 +1052,13 @@ def print_summary(summary: dict[str, Any]) -> None:
         print(f"{'why not ok':>18}  {why}")
 
 
-def why_not_ok(
-    stack: Stack, codes: dict[str, int | None], summary: dict[str, Any] | None = None
-) -> list[str]:
+def why_not_ok(stack: Stack, codes: dict[str, int | None], summary: dict[str, Any]) -> list[str]:
     """What ended a failed run, in the programs' own words: the companion's abort reason,
     the sim-time limit if the run reached it, and for each program that exited non-zero its
     last 'stopped:' line (or its last line)."""
     out: list[str] = []
     limit = stack.scenario.run.duration_s
-    if (
-        summary is not None
-        and summary.get("final_phase") != "DONE"
-        and summary.get("sim_time_s", 0.0) >= limit - 1e-6
-    ):
+    if summary.get("final_phase") != "DONE" and summary.get("sim_time_s", 0.0) >= limit - 1e-6:
         out.append(
             f"the run reached its sim-time limit (run.duration_s = {limit:g} s, --duration) "
             f"in phase {summary.get('final_phase')}"

@@ -17,7 +17,6 @@ import subprocess
 import sys
 import threading
 from pathlib import Path
-from typing import Any
 
 import pytest
 
@@ -41,13 +40,12 @@ class MavProxy:
     ) -> None:
         out.mkdir(parents=True, exist_ok=True)
         self.out = out
-        cmds = [f"signing key {passphrase}"] if passphrase else []
         argv = [str(MAVPROXY), f"--master={master}", "--daemon", "--source-system", "255"]
         argv += ["--state-basedir", str(out)]
         if not fetch:
             argv.append("--non-interactive")
-        if cmds:
-            argv += ["--cmd", "; ".join(cmds)]
+        if passphrase:
+            argv += ["--cmd", f"signing key {passphrase}"]
         self.log = out / "mavproxy.log"
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(
@@ -138,12 +136,9 @@ def test_mavproxy_on_udt_autopilots_gcs_link(tmp_path: Path) -> None:
     assert n == len(prm.PARAM_TABLE)
     # the values are the autopilot's own (signed link: an unsigned request would be refused)
     got = gcs[0].params()
+    own = prm.AutopilotParams.from_scenario(load_case(3))
     for name in prm.param_names():
-        assert got[name] == pytest.approx(prm.get_param(_params_of(load_case(3)), name), rel=1e-5)
-
-
-def _params_of(s: Any) -> prm.AutopilotParams:
-    return prm.AutopilotParams.from_scenario(s)
+        assert got[name] == pytest.approx(prm.get_param(own, name), rel=1e-5)
 
 
 @pytest.mark.system

@@ -159,16 +159,22 @@ def test_the_plant_streams_odometry_to_the_mocap_port() -> None:
     assert [t.time_usec for t in got] == sorted(t.time_usec for t in got)
 
 
+def _stepping_node(monkeypatch: pytest.MonkeyPatch) -> tuple[OffboardNode, list[int]]:
+    """A companion node whose control step only notes the IMU time it was called with."""
+    s = load_case(3)
+    node = OffboardNode(s, plan_mission(s), _Recorder(), Px4Dialect(), "px4")  # type: ignore[arg-type]
+    stepped: list[int] = []
+    monkeypatch.setattr(node, "step", lambda t, a, g: stepped.append(t))
+    return node, stepped
+
+
 def test_the_companion_drops_a_forward_jump_of_the_imu_clock_unless_it_persists(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     # (here beside the other stream checks of the node: its time-stamp guard on HIGHRES_IMU)
     from udt_sitl import offboard
 
-    s = load_case(3)
-    node = OffboardNode(s, plan_mission(s), _Recorder(), Px4Dialect(), "px4")  # type: ignore[arg-type]
-    stepped: list[int] = []
-    monkeypatch.setattr(node, "step", lambda t, a, g: stepped.append(t))
+    node, stepped = _stepping_node(monkeypatch)
 
     def imu(t_us: int) -> Any:
         return mavlink2.MAVLink_highres_imu_message(t_us, 0, 0, -9.8, *([0.0] * 10), 0x1FFF, 0)
@@ -187,10 +193,7 @@ def test_the_companion_drops_a_forward_jump_of_the_imu_clock_unless_it_persists(
 def test_the_companion_drops_and_counts_stale_and_non_finite_imu_samples(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    s = load_case(3)
-    node = OffboardNode(s, plan_mission(s), _Recorder(), Px4Dialect(), "px4")  # type: ignore[arg-type]
-    stepped: list[int] = []
-    monkeypatch.setattr(node, "step", lambda t, a, g: stepped.append(t))
+    node, stepped = _stepping_node(monkeypatch)
 
     def imu(t_us: int, gx: float = 0.0) -> Any:
         return mavlink2.MAVLink_highres_imu_message(t_us, 0, 0, -9.8, gx, *([0.0] * 9), 0x1FFF, 0)

@@ -22,7 +22,7 @@ def test_a_failed_run_names_the_abort_and_each_program_that_stopped(tmp_path: Pa
     ]
     st.programs["companion"] = launcher.Program("companion", [])
     st.programs["autopilot"] = launcher.Program("autopilot", [])
-    why = launcher.why_not_ok(st, {"plant": 3, "companion": -15, "autopilot": 0})
+    why = launcher.why_not_ok(st, {"plant": 3, "companion": -15, "autopilot": 0}, {})
     assert why == [
         "companion aborted: no contact within 12 s of approach",
         "plant exited 3: udt-sim: stopped: lockstep timeout: no HIL_ACTUATOR_CONTROLS within 3 s",
