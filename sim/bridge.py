@@ -29,6 +29,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TextIO
 
+from pymavlink.dialects.v20 import common as _mav
+
 from firmware_interface import frames
 from firmware_interface.ardupilot_json import (
     MalformedPacketError,
@@ -66,8 +68,8 @@ __all__ = [
 PLANT_SYSID = 1
 PLANT_COMPID = 200  # as Gazebo-classic's mavlink plugin
 _MSG_HIL_STATE_QUATERNION = MSG_ID["HIL_STATE_QUATERNION"]
-_MAV_RESULT_ACCEPTED = 0
-_MAV_RESULT_UNSUPPORTED = 3
+_MAV_RESULT_ACCEPTED = _mav.MAV_RESULT_ACCEPTED
+_MAV_RESULT_UNSUPPORTED = _mav.MAV_RESULT_UNSUPPORTED
 _DEFAULT_STATE_INTERVAL_US = 5000  # what PX4 asks for (PROTOCOLS.md section 1)
 _FIELDS_IMU = int(SensorFields.ACCEL | SensorFields.GYRO)
 _FIELDS_MAG = int(SensorFields.MAG)

@@ -55,10 +55,10 @@ from firmware_interface.tap import Tap
 
 __all__ = ["Autopilot", "OffboardSetpoint"]
 
-_MSG_HIL_SENSOR = 107
-_MSG_HIL_GPS = 113
-_MSG_HIL_STATE_QUATERNION = 115
-_MSG_NAMED_VALUE_FLOAT = 251
+_MSG_HIL_SENSOR = mav.MAVLINK_MSG_ID_HIL_SENSOR
+_MSG_HIL_GPS = mav.MAVLINK_MSG_ID_HIL_GPS
+_MSG_HIL_STATE_QUATERNION = mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
+_MSG_NAMED_VALUE_FLOAT = mav.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
 _OFFBOARD = cmdr.OFFBOARD
 _ARMED_IDLE = 0.001  # motor command at armed idle, as seen from PX4 SITL (PROTOCOLS.md s. 1)
 _SENSOR_STALE_US = 500_000
@@ -85,8 +85,12 @@ _GPS_NAMES = tuple(mav.MAVLink_hil_gps_message.ordered_fieldnames)  # no arrays:
 _TRUTH_UNPACK = struct.Struct(mav.MAVLink_hil_state_quaternion_message.unpacker.format).unpack_from
 _NVF_UNPACK = struct.Struct(mav.MAVLink_named_value_float_message.unpacker.format).unpack_from
 _ARM_JOINT = b"ARM_JOINT"
-_IGNORE_ROLL_RATE, _IGNORE_PITCH_RATE, _IGNORE_YAW_RATE = 1, 2, 4
-_USE_THRUST_BODY, _IGNORE_THRUST, _IGNORE_ATTITUDE = 32, 64, 128
+_IGNORE_ROLL_RATE = mav.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+_IGNORE_PITCH_RATE = mav.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+_IGNORE_YAW_RATE = mav.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+_USE_THRUST_BODY = 32  # ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET: the pinned pymavlink lacks it
+_IGNORE_THRUST = mav.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
+_IGNORE_ATTITUDE = mav.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 
 
 @dataclass
@@ -413,7 +417,7 @@ class Autopilot:
             return False
         self.sensor_wire = v
         dt = self._dt_nominal if last is None else (t - last) * 1e-6
-        if dt <= 0.0 or dt > 0.05:
+        if dt > 0.05:  # (the guard above leaves dt > 0)
             dt = self._dt_nominal
         self.last_t_us = t
         self.t_us = t

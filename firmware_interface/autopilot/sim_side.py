@@ -40,9 +40,9 @@ MSG_HIL_STATE_QUATERNION = 115
 # Truth is only compared with the estimate at the 50 Hz record rate: asking for more costs the
 # plant a message per tick it packs and the autopilot one it parses.
 HIL_STATE_INTERVAL_US = 20_000
-_MAV_TYPE_GENERIC = 0
-_MAV_AUTOPILOT_PX4 = 12
-_MAV_MODE_FLAG_CUSTOM = 1
+_MAV_TYPE_GENERIC = mav.MAV_TYPE_GENERIC
+_MAV_AUTOPILOT_PX4 = mav.MAV_AUTOPILOT_PX4
+_MAV_MODE_FLAG_CUSTOM = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 _RETRY_S = 0.05
 
 
