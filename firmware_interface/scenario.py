@@ -624,6 +624,13 @@ class MissionConfig:
     setpoint_lead_s: float = _p(
         1.0, "s", 0.5, 10.0, "setpoints stream this long before the mode switch"
     )
+    arm_not_before_s: float = _p(
+        0.0,
+        "s",
+        0.0,
+        60.0,
+        "ARM asks no earlier than this sim time: the firmware's estimator settles on the ground",
+    )
     max_thrust_fraction: float = _p(
         0.9, "", 0.1, 1.0, "refuse a pose needing more of the maximum thrust"
     )

@@ -605,7 +605,12 @@ class Mission:
                     tel,
                     f"not armed within {ARM_TIMEOUT_US // 10**6} s: {tel.waiting_for or 'the autopilot refused to arm'}",
                 )
-            elif tel.position_seen and tel.params_ok and self._retry(t):
+            elif (
+                tel.position_seen
+                and tel.params_ok
+                and t >= self.m.arm_not_before_s * 1e6
+                and self._retry(t)
+            ):
                 req.append((Request.ARM, 0.0))
 
         ph = self.phase

@@ -50,8 +50,10 @@ def _assert_bounds(res: dict[str, Any]) -> None:
 
 @pytest.mark.skipif(not os.environ.get("PX4_SITL_BIN"), reason="PX4_SITL_BIN not set")
 def test_px4_ekf2_within_10_cm_vertically_20_cm_horizontally(tmp_path: Path) -> None:
-    # lockstep: origin at ~1 s, ground from ~11 s, take-off ~22 s, hover until ~31 s
-    s = apply_overrides(load_case(3), duration_s=34.0)
+    # lockstep: origin at ~1 s, converged from ~11 s. When the companion's heartbeat comes (in
+    # sim time) depends on how fast PX4 boots in wall time, so ARM waits for 22 s: the ground
+    # regime is then at least 11 s long, and the hover (take-off ~23 s, SET_JOINT) ends ~35 s.
+    s = apply_overrides(load_case(3).override({"mission.arm_not_before_s": 22.0}), duration_s=36.0)
     out = tmp_path / "px4"
     run(s, out, autopilot="px4", record=False, until="plant", wall_timeout_s=110.0)
     res = _tool().firmware_accuracy(out)

@@ -244,6 +244,23 @@ def test_arming_waits_for_a_local_position() -> None:
     assert mission.phase is Phase.DONE
 
 
+def test_arming_waits_for_the_scenario_s_earliest_arm_time() -> None:
+    # mission.arm_not_before_s holds ARM on the ground (the firmware's estimator settles there)
+    # and then the mission flies as usual
+    s = load_case(3).override({**FRICTIONLESS, "mission.arm_not_before_s": 15.0})
+    armed_at: list[int] = []
+
+    def watch(world: ToyWorld, tel: Telemetry, mission: Mission) -> None:
+        if world.armed and not armed_at:
+            armed_at.append(world.t_us)
+
+    mission, _, log, _ = fly(s, hook=watch)
+    arm_phase_at = next(t for t, p, _ in log if p is Phase.ARM)
+    assert arm_phase_at < 15_000_000
+    assert armed_at and armed_at[0] >= 15_000_000
+    assert mission.phase is Phase.DONE
+
+
 def test_diverged_estimate_aborts() -> None:
     s = load_case(3).override({**FRICTIONLESS})
 
