@@ -264,8 +264,8 @@ def _make_ready(fd: int) -> Callable[[float | None], list[Any]]:
     """A readability check for fd: `ready(0)` is truthy if a read would not block; `ready(ms)`
     waits up to ms milliseconds (None: without limit), as select.poll's poll() does.
 
-    select.poll (registered once) costs ~0.6 us against ~2.3 us for a recv that raises
-    BlockingIOError on an empty socket, and poll() is called every 4 ms tick by three programs."""
+    select.poll (registered once) is cheaper than a recv that raises BlockingIOError on an
+    empty socket, and poll() is called every 4 ms tick by three programs."""
     if hasattr(select, "poll"):
         poller = select.poll()
         poller.register(fd, select.POLLIN)

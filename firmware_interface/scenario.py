@@ -560,18 +560,18 @@ class CompanionConfig:
     )
     z_kd_contact: float = _p(1.0, "N s/m", 0.0, 100.0, "altitude D gain in contact")
     force_kp: float = _p(0.5, "", 0.0, 20.0, "force loop K_pf")
-    # K_df 0.06 (was 0.02): pinned at the tip a thrust change is also a torque about the tip
-    # (lever ~0.4-0.5 m) on the lightly damped roll pivot (2.8 rad/s, inertia ~31x), and the
-    # force's rate is that pivot's rate x dF/dphi, so the derivative on the estimate damps it
-    # (settle 2.9 -> 2.3 s on the vertical wall). Per control step K_df / (tau + dt) = 0.5
-    # (filter tau 0.1 s, controller.FORCE_D_FILTER_S) times dF/dT <= 0.9 stays below 1.
+    # Pinned at the tip a thrust change is also a torque about the tip (lever ~0.4-0.5 m) on
+    # the lightly damped roll pivot (2.8 rad/s, inertia ~31x), and the force's rate is that
+    # pivot's rate x dF/dphi, so the derivative on the estimate damps it. Per control step
+    # K_df / (tau + dt) = 0.5 (filter tau 0.1 s, controller.FORCE_D_FILTER_S) times
+    # dF/dT <= 0.9 stays below 1. Tuning history: docs/PERFORMANCE.md, companion.
     force_kd: float = _p(0.06, "s", 0.0, 5.0, "force loop K_df")
     force_ki: float = _p(1.5, "1/s", 0.0, 50.0, "force loop K_if")
     force_i_limit_n: float = _p(2.0, "N", 0.0, 50.0, "anti-windup bound on the force integral term")
-    # 0.15 N (was 0.3): after the first touch the approach's position loop builds its push at
-    # only ~m_t xy_kp v = 0.23 N/s, so a 0.3 N switch came up to 1.8 s after the touch on the
-    # wall (settle 3.6 s); the Kalman estimate's free-flight error is ~0.02 N RMS, and the
-    # switch needs CONTACT_SAMPLES (3) estimates in a row over it.
+    # Low: after the first touch the approach's position loop builds its push at only
+    # ~m_t xy_kp v = 0.23 N/s, so the switch comes threshold / (0.23 N/s) after the touch; still
+    # well above the Kalman estimate's free-flight error (~0.02 N RMS), and the switch needs
+    # CONTACT_SAMPLES (3) estimates in a row over it.
     contact_threshold_n: float = _p(
         0.15, "N", 0.01, 20.0, "estimated force that switches to the interaction controller"
     )

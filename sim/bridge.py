@@ -155,8 +155,8 @@ class TruthRecorder:
         if self._next_us <= t:
             self._next_us = t + self._period_us
         tr = plant.truth
-        # One %-format of all 13 lines instead of 13 records through log_many (~65 -> ~15 us
-        # a call at 50 Hz); anything unusual (NaN, a numpy scalar) takes log_many's path.
+        # One %-format of all 13 lines instead of 13 records through log_many (a fraction of
+        # its cost, at 50 Hz); anything unusual (NaN, a numpy scalar) takes log_many's path.
         try:
             text = self._template % (
                 *tr.pos_w,

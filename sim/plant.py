@@ -42,14 +42,14 @@ contact forces (impulse / fixedTimeStep: scaled by n in ``_contact``) and the jo
 torque limit (impulse limit = force x fixedTimeStep: given as torque_max / n). The truth and
 sensors are read once per period either way, and the contact wrench is the last internal
 step's (the contact manifold after the call; the summary averages it over seconds). Why: one
-Python-to-engine round trip per period instead of three per physics step: in hover the engine
-calls of a 4 ms tick drop from ~26 us to ~16 us and the tick from ~105 to ~91 us of CPU
-(``tools/bench_plant.py``); Bullet's own work (~4 us per step in air, 20-25 us in contact) stays.
-Off: one call per physics step (the reference path). Bullet's fixed-step accumulator must
-consume exactly n h per call; a step count whose n h / n is not exact in binary (checked at
-set-up) falls back to n calls of one internal step, and so does an advance length other than
-the engine's until it has repeated ``_SWITCH_AFTER`` times (ArduPilot frames of 2 and 3 steps
-would otherwise re-set the engine and the servo every frame, costing more than it saves).
+Python-to-engine round trip per period instead of three per physics step, which saves the
+engine calls' Python overhead while Bullet's own work stays (``tools/bench_plant.py`` against
+``--per-step``; docs/PERFORMANCE.md). Off: one call per physics step (the reference path).
+Bullet's fixed-step accumulator must consume exactly n h per call; a step count whose n h / n
+is not exact in binary (checked at set-up) falls back to n calls of one internal step, and so
+does an advance length other than the engine's until it has repeated ``_SWITCH_AFTER`` times
+(ArduPilot frames of 2 and 3 steps would otherwise re-set the engine and the servo every
+frame, costing more than it saves).
 
 Time: ``time_us`` is the clock of the whole system (integer microseconds); nothing here reads
 the wall clock.
@@ -109,10 +109,10 @@ class Truth:
     contact_point_w: tuple[float, float, float] = (0.0, 0.0, 0.0)
     # The joint state and what needs it (``joint_rad``, ``joint_rate_rad_s``, ``force_e``: the
     # properties below) are read from the engine when first asked for after an advance, not
-    # every tick: the query is ~3 us and its readers (the 50 Hz joint sensor and truth records,
-    # the status line) skip most ticks. The joint does not move until the plant's next
-    # advance, reset or place, which drop an unread query first, so a late read gives the
-    # numbers an eager one would.
+    # every tick: the query is a PyBullet call and its readers (the 50 Hz joint sensor and
+    # truth records, the status line) skip most ticks. The joint does not move until the
+    # plant's next advance, reset or place, which drop an unread query first, so a late read
+    # gives the numbers an eager one would.
     _joint_rad: float = 0.0
     _joint_rate_rad_s: float = 0.0
     _force_e: tuple[float, float, float] = (0.0, 0.0, 0.0)  # force_w in E; z = f_E
@@ -391,7 +391,7 @@ class Plant:
         """Allow PyBullet to put the vehicle to sleep only while every rotor is stopped.
 
         A body at rest for the engine's sleep timeout (2 s) is frozen and costs almost nothing
-        to step (resting on the ground: ~4 us instead of ~25 us per physics step). Rotor forces
+        to step (resting on the ground the contact solve is most of a step's cost). Rotor forces
         do not wake a sleeping body and could balance to rest (armed idle on the ground), so
         sleeping is disabled, and the body woken, whenever a rotor spins or is commanded to.
         """
@@ -509,7 +509,7 @@ class Plant:
         a_up, a_dn = self._a_up, self._a_down
         x0, y0, x1, y1, x2, y2, x3, y3, s0, s1, s2, s3 = self._geom
         # physicsClientId passed positionally in this loop (cid is the client id): keyword
-        # parsing costs ~0.4 us a call and this loop makes three calls per physics step
+        # parsing has a cost per call and this loop makes three calls per physics step
         for _ in range(n_steps):
             w0 += (t0 - w0) * (a_up if t0 > w0 else a_dn)
             w1 += (t1 - w1) * (a_up if t1 > w1 else a_dn)
@@ -590,8 +590,8 @@ class Plant:
         self._update_truth(n)
 
     def _update_truth(self, n_steps: int) -> None:
-        # One pass in plain floats: this runs every tick, and a call or a tuple saved here is
-        # ~0.1-0.3 us. Positional physicsClientId (cid), as in advance().
+        # One pass in plain floats: this runs every tick, so every call or tuple saved here
+        # counts. Positional physicsClientId (cid), as in advance().
         cid = self._client
         body = self._body
         tr = self.truth

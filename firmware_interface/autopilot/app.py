@@ -684,7 +684,8 @@ class Autopilot:
                     # Busy-poll for it a while: it is due within about one plant step, and a
                     # sleep in select() costs a wake-up every tick (on a VM an idle vCPU halts,
                     # and waking it takes an IPI and a VM exit). The sched_yield before each
-                    # read hands the CPU to the companion whenever it has work (README "Speed").
+                    # read hands the CPU to the companion whenever it has work
+                    # (docs/PERFORMANCE.md, autopilot).
                     for _ in range(polls):
                         yield_cpu()
                         frames = sim.read()
