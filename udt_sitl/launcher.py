@@ -155,12 +155,11 @@ def cpu_plan(cpus: set[int] | None = None) -> dict[str, int]:
 
     In the pipelined lockstep the plant and the autopilot compute at the same time, but a
     socket wake-up is a "sync" wake-up: Linux puts the woken program on the waker's CPU, so
-    unpinned the two take turns on one CPU while the other idles (measured on 2 CPUs: 9-12x
-    unpinned, 13-14x pinned). The plant (the bigger share) gets a CPU of its own, the autopilot
-    another; the companion a third one if there is one, else it is left to the kernel: pinned
-    to the autopilot's CPU its start-up (the filterpy import, ~1.3 s) competed with the
-    autopilot's for that one CPU (case 3 start to end 8.0x pinned, 8.6x not; the same loop
-    rate), and --share-cpu has it yield wherever it runs.
+    unpinned the two take turns on one CPU while the other idles. The plant (the bigger share)
+    gets a CPU of its own, the autopilot another; the companion a third one if there is one,
+    else it is left to the kernel: pinned to the autopilot's CPU its start-up (the filterpy
+    import) competed with the autopilot's for that one CPU, and --share-cpu has it yield
+    wherever it runs (figures: docs/PERFORMANCE.md, launcher).
     """
     if cpus is None:
         cpus = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
@@ -459,10 +458,12 @@ class Stack:
             # what the SITL was set up with, read back before arming (udt-offboard --expect-param)
             for k, v in self.sitl.params.items():
                 argv += ["--expect-param", f"{k}={v!r}"]
+        if self.autopilot == "sim" and not self.realtime:
+            argv.append("--lockstep")  # udt-autopilot waits for it (--lockstep-companion)
         if self.cpus and "companion" not in self.cpus:
             # no CPU of its own (2 CPUs): the companion yields between the stages of its step,
-            # so the autopilot's (or the plant's) next tick does not wait for the whole ~0.3 ms
-            # step (README "Speed")
+            # so the autopilot's (or the plant's) next tick does not wait for the whole step
+            # (docs/PERFORMANCE.md, companion)
             argv.append("--share-cpu")
         self._spawn("companion", argv)
 
@@ -611,7 +612,7 @@ class Tail:
         if not body:
             return []
         # All complete lines as one JSON array: one C-level parse instead of one json.loads a
-        # line (the launcher parsed ~1500 records a sim second at ~40 us of CPU a tick).
+        # line (about 1500 records a sim second).
         try:
             out: list[dict[str, Any]] = json.loads("[" + body.replace("\n", ",") + "]")
         except json.JSONDecodeError:
@@ -812,7 +813,7 @@ def _run_claimed(
         nonlocal recorder
         with recorder_lock:  # the idle worker, or the end of an interrupted run
             if record and recorder is None:
-                # after the start: importing Rerun (~0.3 s) overlaps the programs' start-up
+                # after the start: importing Rerun overlaps the programs' start-up
                 from udt_sitl.recorder import Recorder
 
                 recorder = Recorder(rrd, scenario, spawn=spawn)
@@ -903,10 +904,10 @@ def _wait_at_idle_priority(
     """``stack.wait`` with its pump (the record tails, the Rerun logging, the progress line) in
     a thread of scheduling policy SCHED_IDLE, while the programs of a pinned lockstep run keep
     both CPUs busy: the launcher then works in their idle moments instead of taking turns with
-    them (README "Speed"). Nothing waits for the launcher, so it only falls behind and catches
-    up. The main thread keeps its policy: the programs of a later run are its children and
-    would inherit it, and an unprivileged process cannot leave SCHED_IDLE again. ``first``
-    runs in the worker before the wait."""
+    them (docs/PERFORMANCE.md, launcher). Nothing waits for the launcher, so it only falls
+    behind and catches up. The main thread keeps its policy: the programs of a later run are
+    its children and would inherit it, and an unprivileged process cannot leave SCHED_IDLE
+    again. ``first`` runs in the worker before the wait."""
     err: list[BaseException] = []
     # The end is waited for on an Event, not Thread.join: a KeyboardInterrupt inside join()
     # makes CPython 3.11 release the running thread's state lock and take it for ended

@@ -227,6 +227,7 @@ class OffboardNode:
         # The arguments of the last SET_ATTITUDE_TARGET (``last_setpoint`` builds the message).
         self._setpoint_fields: tuple[Any, ...] | None = None
         self.keepalives = 0
+        self.said_goodbye = False
         self.mocap_forwarded = 0
         self.mocap_dropped = 0
         self.last_status = ""  # the autopilot's last STATUSTEXT, at the sim time it came
@@ -262,19 +263,20 @@ class OffboardNode:
     def _say(self, text: str) -> None:
         print(f"udt-offboard: {text}", file=self.log, flush=True)
 
+    def _poweroff(self) -> Any:
+        return self.d.mav.heartbeat_encode(
+            MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_POWEROFF
+        )
+
     def goodbye(self) -> None:
         """The last HEARTBEAT, MAV_STATE_POWEROFF: this component is shutting down (MAVLink's
-        way to say so), so an autopilot waiting for it in lockstep stops waiting."""
+        way to say so), so an autopilot waiting for it in lockstep stops waiting. Sent once:
+        the step that ends the mission sends it with its setpoint (``step``)."""
+        if self.said_goodbye:
+            return
+        self.said_goodbye = True
         with contextlib.suppress(LinkError, OSError):
-            self.link.send(
-                self.d.mav.heartbeat_encode(
-                    MAV_TYPE_ONBOARD_CONTROLLER,
-                    MAV_AUTOPILOT_INVALID,
-                    0,
-                    0,
-                    mavlink2.MAV_STATE_POWEROFF,
-                )
-            )
+            self.link.send(self._poweroff())
 
     def _send_signing_key(self, msg: Any) -> None:
         """SETUP_SIGNING with the link's key to an autopilot that does not sign yet, on each of
@@ -521,6 +523,11 @@ class OffboardNode:
                 d.pack_attitude_target(fields),
             )
         )
+        if self.mission.done:
+            # the goodbye in the same datagram, after the setpoint: an autopilot in lockstep
+            # reads both at the same tick, so a run's records do not depend on when it came
+            self.said_goodbye = True
+            out.append(self._poweroff())
         self._send_step(out)
         self.steps += 1
         yield_cpu()
@@ -605,7 +612,7 @@ class OffboardNode:
             return
         # One formatted write per step: the lines log_many writes for these eight records
         # (repr of each float, what json.dumps writes), when every value is finite; otherwise
-        # log_many (NaN / inf go through json there). ~200 us a step with eight log calls.
+        # log_many (NaN / inf go through json there): eight log calls cost far more.
         des, thr, thn = float(sp.force_des_n), float(sp.thrust_n), float(sp.thrust_norm)
         roll, alpha = float(sp.roll_rad), float(sp.alpha_rad)
         fe = self.est.force_e_floats if self.est is not None else None
@@ -803,6 +810,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=10.0,
         help="wall-clock s of link silence that end the node",
     )
+    ap.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="the autopilot waits for each setpoint (udt-autopilot --lockstep-companion): no "
+        "wall-clock keep-alive, whose re-sends would make the run's records depend on timing",
+    )
     return ap
 
 
@@ -885,7 +898,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     # block, as in udt-sim and udt-autopilot: the goodbye, the records and companion.json
     prev_term = signal.signal(signal.SIGTERM, _terminated)
     try:
-        rc = _run(node, link, args.wait_timeout, args.silence_timeout, step_cost, mocap_link, clock)
+        rc = _run(
+            node,
+            link,
+            args.wait_timeout,
+            args.silence_timeout,
+            step_cost,
+            mocap_link,
+            clock,
+            keepalive=not args.lockstep,
+        )
     except KeyboardInterrupt:
         node._say("interrupted")
     except LinkError as exc:
@@ -932,11 +954,12 @@ def _run(
     cost: list[float],
     mocap_link: Link | None = None,
     clock: ClockReport | None = None,
+    keepalive: bool = True,
 ) -> int:
     """The receive loop. Wall clock only here: the silence timeouts, the step-cost figure, and
-    the keep-alive (MAVSDK's habit): when no IMU sample arrived for KEEPALIVE_S, the last
-    setpoint is sent again, so PX4's offboard-loss timer (COM_OF_LOSS_T) never sees a gap while
-    the mission runs, even if the IMU stream stalls."""
+    the keep-alive (MAVSDK's habit, off with --lockstep): when no IMU sample arrived for
+    KEEPALIVE_S, the last setpoint is sent again, so PX4's offboard-loss timer (COM_OF_LOSS_T)
+    never sees a gap while the mission runs, even if the IMU stream stalls."""
     last_rx = wall_clock()
     last_step = last_real_step = last_rx
     got_any = False
@@ -964,7 +987,8 @@ def _run(
             steps = node.steps
             last_step = last_real_step = now
         elif (
-            now - last_step > KEEPALIVE_S
+            keepalive
+            and now - last_step > KEEPALIVE_S
             and now - last_real_step <= KEEPALIVE_MAX_S
             and node.last_setpoint is not None
         ):

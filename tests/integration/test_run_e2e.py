@@ -131,6 +131,11 @@ def test_same_seed_same_run(tmp_path: Path, lockstep: str) -> None:
     same_b = json.dumps(json_safe({k: v for k, v in b.items() if k not in skip}), sort_keys=True)
     assert same_a == same_b
     assert a["mission_ok"] and a["force_true_ss_n"] is not None
+    # The records too, byte for byte: in lockstep no traffic is timed by the wall clock (the
+    # companion's keep-alive is off, its goodbye rides with its last setpoint)
+    for name in ("plant.jsonl", "autopilot.jsonl", "companion.jsonl"):
+        ra, rb = (tmp_path / d / name for d in ("a", "b"))
+        assert ra.read_bytes() == rb.read_bytes(), name
 
 
 def test_infeasible_pose_refused_before_flight(tmp_path: Path) -> None:
