@@ -120,8 +120,8 @@ def bench(case: int, steps: int, record: bool, profile: bool = False) -> dict[st
         "wall_s": wall,
         "us_per_step": 1e6 * wall / max(1, node.steps),
         "cpu_us_per_step": 1e6 * cpu / max(1, node.steps),
-        # The second half only: both Kalman filters on their converged gain (the translational
-        # one runs filterpy's full update for its first ~7 s of sim time, ~100 us a step).
+        # The second half only: both Kalman filters on their fixed gain (it engages once their
+        # covariances have held still for ``_SteadyGain.n`` samples) and the hover settled.
         "cpu_us_per_step_late": 1e6 * cpu_late / max(1, node.steps - steps_half),
         "kalman_steady_gain": [node.kalman._ss_t.active, node.kalman._ss_r.active],
     }

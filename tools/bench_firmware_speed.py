@@ -12,8 +12,8 @@ reported, with the rate the machine reached (the slowest case's rtf_running). Th
 where a case ran under 80 % of the speed asked: beyond it the machine gives no more. PX4 also runs once in full lockstep (unpaced), the way the launcher runs it without
 --realtime: its figure is the rate the machine reached, not a speed asked for.
 
-A benchmark, not a test: the figures belong to the machine and its load (the README and
-docs/REAL_FIRMWARE.md give them with the machine). Needs PX4_SITL_BIN / ARDUPILOT_SITL_BIN.
+A benchmark, not a test: the figures belong to the machine and its load (docs/PERFORMANCE.md
+and docs/REAL_FIRMWARE.md give them with the machine). Needs PX4_SITL_BIN / ARDUPILOT_SITL_BIN.
 """
 
 from __future__ import annotations

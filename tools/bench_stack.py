@@ -6,15 +6,15 @@ and the plant alone, measured in the same invocation (issue 6, "Speed").
                                           [--lockstep pipelined|exact] [--no-pin]
 
 Reported:
-- stack_rtf: sim time / wall time of the whole three-process run, start to end, and once sim
-  time runs (rtf_running: after the programs' start-up, imports and the rendezvous);
-- plant_alone_rtf: the same plant stepping in this process with no peer (hover commands, sensors
-  and HIL_SENSOR encoding included), over as many ticks as the run had;
-- cpu_s per program (psutil, sampled while each runs) and each program's own RTF
-  (sim time / its CPU seconds): where the time goes;
-- cpu per 4 ms tick of each program (and of the launcher, which tails the record files) while
-  sim time runs, with its kernel share;
-- ratio = stack_rtf / plant_alone_rtf, start to end and running.
+- stack.rtf: sim time / wall time of the whole three-process run, start to end, and once sim
+  time runs (stack.rtf_running: after the programs' start-up, imports and the rendezvous);
+- plant_alone.rtf: the same plant stepping in this process with no peer (hover commands,
+  sensors and HIL_SENSOR encoding included), over as many ticks as the run had;
+- stack.cpu_s per program (psutil, sampled while each runs) and each program's own RTF
+  (stack.program_rtf: sim time / its CPU seconds): where the time goes;
+- stack.cpu_running_us_per_tick: CPU per 4 ms tick of each program (and of the launcher, which
+  tails the record files) while sim time runs, with its kernel share (NAME.sys);
+- ratio_stack_over_plant = stack.rtf / plant_alone.rtf, and ratio_running_over_plant.
 """
 
 from __future__ import annotations
@@ -73,7 +73,7 @@ def stack(
 
     def sample(st: Stack) -> None:
         # each program's own process only (its pid is the Python interpreter): a scan of /proc
-        # for children at every 50 ms look cost the launcher ~60 us per tick
+        # for children at every look would weigh on the launcher's figure it measures
         now = time.monotonic()
         mt = me.cpu_times()
         cpu["launcher"] = mt.user + mt.system

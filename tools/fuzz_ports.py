@@ -302,8 +302,8 @@ def fuzz_stack(frames: int, seed: int, case: int, out: Path) -> dict[str, Any]:
     from udt_sitl.launcher import Stack, run
 
     types = parsed_types()
-    # a hold long enough for the frames to go in during the mission (lockstep runs here at
-    # about 10x: 4 x 10^5 frames in ~20 s of wall time)
+    # a hold long enough for the frames to go in during the mission: 500 frames per sim
+    # second of hold (docs/PERFORMANCE.md has the run's speed under this load)
     hold_s = min(600.0, max(6.0, frames / 500.0))
     s = load_case(case).override({"mission.hold_s": hold_s, "run.duration_s": hold_s + 60.0})
     pushing = ("TAKEOFF", "SET_JOINT", "GOTO_APPROACH", "APPROACH", "CONTACT", "INTERACT", "HOLD")

@@ -227,8 +227,8 @@ def attitude_setpoint(roll_rad: float, pitch_rad: float, yaw_rad: float = 0.0) -
 def attitude_setpoint_floats(
     roll_rad: float, pitch_rad: float, yaw_rad: float = 0.0
 ) -> list[float]:
-    """``attitude_setpoint`` in plain floats (once per control step: frames' array forms and
-    numpy's norm of a 4-vector cost ~30 us): ``euler_to_rot``, ``rot_to_quat`` (Shepperd),
+    """``attitude_setpoint`` in plain floats (once per control step, where frames' array forms
+    and numpy's norm of a 4-vector are costly): ``euler_to_rot``, ``rot_to_quat`` (Shepperd),
     its norm as the sequential sum of the 4 squares, and the conjugation (w, x, -y, -z), the
     same operations in the same order (the same bits on any CPU, tested)."""
     cr, sr = math.cos(roll_rad), math.sin(roll_rad)

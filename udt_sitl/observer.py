@@ -92,7 +92,7 @@ class ObserverDivergedError(RuntimeError):
 
 
 def cross3(a: Vec, b: Vec) -> Vec:
-    """a x b for 3-vectors (numpy's general ``cross`` costs ~20x more per call)."""
+    """a x b for 3-vectors (numpy's general ``cross`` costs many times more per call)."""
     a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
     b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
@@ -221,7 +221,7 @@ def steady_posterior_covariance(
     H_k+1 = H_k + A_k^T H_k W^-1 A_k -> P- (quadratic convergence: ~10 iterations of 6x6 solves
     where the recursion itself needs hundreds of steps). Not scipy.linalg.solve_discrete_are:
     its LAPACK calls start OpenBLAS's worker threads, which then spin beside every later small
-    product of the process (+50 % CPU in the companion, measured). The posterior is the Joseph
+    product of the process (docs/PERFORMANCE.md, companion). The posterior is the Joseph
     form (I - K H) P- (I - K H)^T + K R K^T, K = P- H^T (H P- H^T + R)^-1, what filterpy's
     update leaves in ``kf.P``: a filter started there is stationary from its first step.
     None when the doubling does not converge (no stabilizing solution: an undetectable model).
@@ -325,7 +325,7 @@ class WrenchEstimate:
     torque on the vehicle, D and bias removed (B); ``force_e``: the force the tool exerts on
     the surface (E); ``raw_force_w``: the observer's own estimate (contains D and the bias).
     Stored as given (the observers give float tuples, ``*_floats``); the array attributes are
-    made on first access (the node reads floats: four arrays per estimate cost ~5 us a step).
+    made on first access (the node reads floats, and four arrays per estimate cost CPU).
     """
 
     __slots__ = ("_a", "force_e_floats", "force_w_floats", "raw_floats", "t_us", "torque_floats")
@@ -929,8 +929,8 @@ class KalmanWrenchObserver(_Observer):
             # The first filter step: start both covariances at their converged value for this
             # sample period, so the gain is the steady one from the start (and _SteadyGain
             # engages after its n samples). Started at R instead, the velocity block takes
-            # ~7 s (366 samples) to converge to 1e-10, and filterpy's full predict / update
-            # costs ~6x the fixed-gain step (tools/bench_companion.py).
+            # seconds of sim time to converge, all of it on filterpy's full predict / update,
+            # several times the fixed-gain step's cost (tools/bench_companion.py).
             self._stationary_pending = False
             for kf in (self.kf_t, self.kf_r):
                 P = steady_posterior_covariance(kf.F, kf.H, kf.Q, kf.R)

@@ -1,4 +1,4 @@
-"""The launcher's pump in an idle-priority thread (README "Speed"): the record tails, the Rerun
+"""The launcher's pump in an idle-priority thread (docs/PERFORMANCE.md): the record tails, the Rerun
 logging and the progress line of a pinned lockstep run work in the programs' idle moments.
 The main thread must keep its policy (the programs of a later run are its children and would
 inherit SCHED_IDLE, which an unprivileged process cannot leave), and whatever goes wrong in the

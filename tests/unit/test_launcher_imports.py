@@ -4,7 +4,7 @@ after the three programs run; it must not pay the companion's own imports for th
 filterpy imports its whole package, scipy.stats included (about 1 s on a 2-core machine): the
 companion needs it for its Kalman observer, the launcher does not. Importing it in the launcher
 added that second to every `udt-sitl run` before any program started (4.6 s -> 3.4 s for case 3,
-README "Speed"). A fact about module dependencies, checked in a fresh interpreter.
+docs/PERFORMANCE.md). A fact about module dependencies, checked in a fresh interpreter.
 """
 
 from __future__ import annotations

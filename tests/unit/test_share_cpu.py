@@ -1,4 +1,4 @@
-"""Sharing a CPU in lockstep (README "Speed"): on 2 CPUs the plant and the autopilot have one
+"""Sharing a CPU in lockstep (docs/PERFORMANCE.md): on 2 CPUs the plant and the autopilot have one
 each and the companion none; its ~0.3 ms control step (one per 20 ms of sim time) would hold up
 the next tick of whichever program it shares a CPU with, and the plant needs the autopilot's
 answer within one tick. With ``--share-cpu`` the companion yields
