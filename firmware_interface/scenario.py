@@ -64,8 +64,16 @@ def _p(
     choices: tuple[str, ...] | None = None,
     length: int | None = None,
     optional: bool = False,
+    px4: str | tuple[str, str, str] | None = None,
+    px4_enum: tuple[str, ...] | None = None,
 ) -> Any:
-    """A parameter: default value plus its schema (unit, closed range [lo, hi], choices)."""
+    """A parameter: default value plus its schema (unit, closed range [lo, hi], choices).
+
+    ``px4`` names the simulated autopilot's PARAM protocol parameter that carries the value
+    (one name per element of a 3-list), in the scenario's unit and range; the autopilot's
+    table is built from these (firmware_interface/autopilot/params.py). ``px4_enum`` makes a
+    choice an INT32 parameter: the choice each PX4 value 0, 1, ... selects.
+    """
     meta = {
         "unit": unit,
         "min": lo,
@@ -74,6 +82,8 @@ def _p(
         "choices": choices,
         "length": length,
         "optional": optional,
+        "px4": (px4,) if isinstance(px4, str) else px4,
+        "px4_enum": px4_enum,
     }
     if isinstance(default, list):
         return field(default_factory=lambda d=tuple(default): d, metadata=meta)  # type: ignore[misc]
@@ -426,54 +436,131 @@ class SensorsConfig:
 
 @dataclass(frozen=True)
 class AutopilotConfig:
-    """Gains and failsafes of the simulated PX4-flavoured autopilot."""
+    """Gains and failsafes of the simulated PX4-flavoured autopilot.
+
+    The one schema of its parameters: a ``px4`` name is the parameter MAVProxy and
+    QGroundControl read and write over the PARAM protocol, in this unit and range
+    (firmware_interface/autopilot/params.py builds its table from them).
+    """
 
     # Geometric attitude control (Lee, Leok, McClamroch 2010), moments M = -kR eR - kW eW (x J).
-    # Roll / pitch 240 and 32 (were 80, 16): pushing through the arm, a change of thrust is a
-    # body torque about the tool tip (lever ~0.38 m at case 3) that the attitude loop's
-    # stiffness kR J turns into a roll error, and dF/dphi ~ 0.2 N/deg; at kR J = 0.56 N m/rad a
-    # 0.1 N thrust trim rolled the vehicle ~4 deg. 240 makes it 3x stiffer (free-flight
-    # bandwidth ~15 rad/s, damping ratio ~1; the rate loop's 32 rad/s stays under the 40-80
-    # rad/s motor lag), and pinned at the tip (inertia ~31x) the roll pivot rings at 2.8 rad/s
-    # instead of 1.6. Yaw unchanged (the rotors' yaw authority is small).
+    # Roll and pitch are stiff: pushing through the arm, a change of thrust is a body torque
+    # about the tool tip that the attitude stiffness kR J turns into a roll error. Yaw stays
+    # soft (the rotors' yaw authority is small). Tuning history: docs/PERFORMANCE.md.
     att_k_r: tuple[float, float, float] = _p(
-        [240.0, 240.0, 20.0], "1/s^2", 0.0, 5000.0, "attitude error gain (scaled by J)", length=3
+        [240.0, 240.0, 20.0],
+        "1/s^2",
+        0.0,
+        5000.0,
+        "attitude error gain (scaled by J)",
+        length=3,
+        px4=("MC_ROLL_KR", "MC_PITCH_KR", "MC_YAW_KR"),
     )
     att_k_w: tuple[float, float, float] = _p(
-        [32.0, 32.0, 8.0], "1/s", 0.0, 500.0, "angular rate error gain (scaled by J)", length=3
+        [32.0, 32.0, 8.0],
+        "1/s",
+        0.0,
+        500.0,
+        "angular rate error gain (scaled by J)",
+        length=3,
+        px4=("MC_ROLL_KW", "MC_PITCH_KW", "MC_YAW_KW"),
     )
-    # The attitude integral k_I = ratio kW kR (per axis, scaled by J). The loop
+    # The attitude integral k_I = ratio kW kR per axis (MC_*_KI: params.py). The loop
     # j s^3 + kW s^2 + kR s + kI is stable only for kI < kW kR / j, j the ratio of the true to
-    # the modelled inertia; pinned at the tool tip j = (J + m_t r^2) / J ~ 31 about roll for
-    # the 0.5 m arm (~16 about yaw), so 0.03 was at the edge (the +-0.5 deg, 4 s roll wander of
-    # case 3); 0.01 keeps a 3x margin at an integral time 1 / (ratio kW) ~ 3 s.
+    # the modelled inertia, which pinned at the tool tip is (J + m_t r^2) / J, tens about roll:
+    # the ratio stays well below 1 / j.
     att_k_i_ratio: float = _p(
         0.01, "", 0.0, 1.0, "attitude integral gain as a fraction of kW kR (per axis)"
     )
-    rate_max_dps: float = _p(360.0, "deg/s", 10.0, 3600.0, "body rate limit")
-    tilt_max_deg: float = _p(45.0, "deg", 5.0, 89.0, "tilt limit of position / velocity control")
+    att_i_limit: float = _p(
+        0.3,
+        "rad s",
+        0.0,
+        10.0,
+        "bound of the attitude error integral (anti-windup)",
+        px4="MC_ATT_I_LIM",
+    )
+    rate_max_dps: float = _p(360.0, "deg/s", 10.0, 3600.0, "body rate limit", px4="MC_RATE_MAX")
+    tilt_max_deg: float = _p(
+        45.0,
+        "deg",
+        5.0,
+        89.0,
+        "tilt limit of position / velocity control",
+        px4="MPC_TILTMAX_AIR",
+    )
     pos_kp: tuple[float, float, float] = _p(
-        [1.5, 1.5, 2.0], "1/s", 0.0, 50.0, "position P gain (N, E, D)", length=3
+        [1.5, 1.5, 2.0],
+        "1/s",
+        0.0,
+        50.0,
+        "position P gain (N, E, D)",
+        length=3,
+        px4=("MPC_X_P", "MPC_Y_P", "MPC_Z_P"),
     )
     vel_kp: tuple[float, float, float] = _p(
-        [3.0, 3.0, 5.0], "1/s", 0.0, 100.0, "velocity P gain", length=3
+        [3.0, 3.0, 5.0],
+        "1/s",
+        0.0,
+        100.0,
+        "velocity P gain",
+        length=3,
+        px4=("MPC_X_VEL_P", "MPC_Y_VEL_P", "MPC_Z_VEL_P"),
     )
     vel_ki: tuple[float, float, float] = _p(
-        [0.5, 0.5, 1.0], "1/s^2", 0.0, 100.0, "velocity I gain", length=3
+        [0.5, 0.5, 1.0],
+        "1/s^2",
+        0.0,
+        100.0,
+        "velocity I gain",
+        length=3,
+        px4=("MPC_X_VEL_I", "MPC_Y_VEL_I", "MPC_Z_VEL_I"),
+    )
+    vel_max_xy_m_s: float = _p(
+        3.0,
+        "m/s",
+        0.1,
+        20.0,
+        "horizontal velocity limit of position control",
+        px4="MPC_XY_VEL_MAX",
+    )
+    vel_max_z_m_s: float = _p(
+        1.5, "m/s", 0.1, 10.0, "vertical velocity limit of position control", px4="MPC_Z_VEL_MAX"
     )
     hover_thrust: float = _p(
-        0.0, "", 0.0, 1.0, "normalized hover thrust; 0 = computed from the vehicle"
+        0.0,
+        "",
+        0.0,
+        1.0,
+        "normalized hover thrust; 0 = computed from the vehicle",
+        px4="MPC_THR_HOVER",
     )
     offboard_loss_timeout_s: float = _p(
-        0.5, "s", 0.05, 30.0, "COM_OF_LOSS_T: setpoint stream loss timeout"
+        0.5, "s", 0.05, 30.0, "setpoint stream loss timeout", px4="COM_OF_LOSS_T"
     )
+    # PX4's values 0-5: position, altitude, manual, return, land, hold; all but land hold here.
     offboard_loss_action: str = _p(
-        "land", "", desc="failsafe after offboard loss", choices=("hold", "land")
+        "land",
+        "",
+        desc="failsafe after offboard loss",
+        choices=("hold", "land"),
+        px4="COM_OBL_RC_ACT",
+        px4_enum=("hold", "hold", "hold", "hold", "land", "hold"),
     )
-    land_speed_m_s: float = _p(0.7, "m/s", 0.05, 5.0, "descent speed in LAND")
-    auto_disarm_s: float = _p(2.0, "s", 0.0, 60.0, "disarm after this long landed (0 = off)")
+    land_speed_m_s: float = _p(0.7, "m/s", 0.05, 5.0, "descent speed in LAND", px4="MPC_LAND_SPEED")
+    auto_disarm_s: float = _p(
+        2.0, "s", 0.0, 60.0, "disarm after this long landed (0 = off)", px4="COM_DISARM_LAND"
+    )
+    preflight_disarm_s: float = _p(
+        10.0,
+        "s",
+        0.0,
+        600.0,
+        "disarm after this long armed on the ground without a take-off (at least auto_disarm_s)",
+        px4="COM_DISARM_PRFLT",
+    )
     estimator_att_gain: float = _p(
-        0.5, "1/s", 0.0, 50.0, "complementary attitude filter gain on accel/mag"
+        0.5, "1/s", 0.0, 50.0, "complementary attitude filter gain on accel/mag", px4="ATT_W_ACC"
     )
     estimator_pos_gain: tuple[float, float, float] = _p(
         [2.0, 1.0, 0.3],
@@ -482,6 +569,7 @@ class AutopilotConfig:
         100.0,
         "position/velocity/accel-bias fusion gains (GPS or mocap)",
         length=3,
+        px4=("EKF_POS_GAIN", "EKF_VEL_GAIN", "EKF_ABIAS_GAIN"),
     )
     control_rate_hz: float = _p(
         250.0, "Hz", 50.0, 2000.0, "attitude/rate loop rate (one per HIL_SENSOR)"

@@ -1,15 +1,22 @@
 """Run-time parameters of the simulated autopilot and the MAVLink PARAM protocol table.
 
-The values start from the scenario's ``[autopilot]`` section (firmware_interface/scenario.py)
-and the vehicle; the PARAM protocol (PARAM_REQUEST_LIST / _READ / PARAM_SET -> PARAM_VALUE,
-PROTOCOLS.md section 2) reads and writes them by PX4-style names, all as MAV_PARAM_TYPE_REAL32,
-so MAVProxy and QGroundControl can tune the gains while flying.
+One schema: every value starts from the scenario (its ``[autopilot]`` section, and
+``mission.takeoff_alt_m``), and the PARAM table takes its PX4-style names, units and ranges
+from the scenario fields (``px4=`` in firmware_interface/scenario.py). The PARAM protocol
+(PARAM_REQUEST_LIST / _READ / PARAM_SET -> PARAM_VALUE, PROTOCOLS.md section 2) reads and
+writes them by those names, as MAV_PARAM_TYPE_REAL32 but for PX4's INT32 choices, so MAVProxy
+and QGroundControl can tune the gains while flying.
 """
+
+# _from() returns a dataclasses.field with a default_factory, which RUF009 does not see.
+# ruff: noqa: RUF009
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 from firmware_interface.scenario import Scenario
 
@@ -19,70 +26,109 @@ __all__ = [
     "ParamError",
     "ParamSpec",
     "get_param",
+    "param_is_integer",
     "param_names",
+    "scenario_field",
     "set_param",
 ]
 
-# PX4's COM_OBL_RC_ACT values that this autopilot implements (PROTOCOLS.md section 2).
-OBL_ACT_HOLD = 0.0
-OBL_ACT_LAND = 4.0
+_DEFAULT_SCENARIO = Scenario()
 
 
 class ParamError(KeyError):
     """An unknown parameter name or a value outside its range."""
 
 
+def scenario_field(key: str) -> dataclasses.Field[Any]:
+    """The scenario field of dotted key ``key`` ("autopilot.att_k_r"): default, unit, range."""
+    section, name = key.split(".")
+    return next(
+        f for f in dataclasses.fields(getattr(_DEFAULT_SCENARIO, section)) if f.name == name
+    )
+
+
+def _scale(meta: Any) -> float:
+    """Run-time value over scenario value: angles in radians inside, degrees in the scenario."""
+    return math.pi / 180.0 if meta["unit"] in ("deg", "deg/s") else 1.0
+
+
+def _value(sc: Scenario, key: str) -> Any:
+    """Scenario value ``key`` as the run-time value: lists, radians, a choice's PX4 value."""
+    section, name = key.split(".")
+    v = getattr(getattr(sc, section), name)
+    meta = scenario_field(key).metadata
+    if meta["px4_enum"] is not None:
+        return float(meta["px4_enum"].index(v))
+    if isinstance(v, tuple):
+        return [x * _scale(meta) for x in v]
+    return v * _scale(meta)
+
+
+def _initial(keys: tuple[str, ...], sc: Scenario) -> Any:
+    """The product of the scenario values ``keys``, per axis (a scalar applies to each)."""
+    values = [_value(sc, k) for k in keys]
+    if len(values) == 1:
+        return values[0]
+    out = [1.0, 1.0, 1.0]
+    for v in values:
+        out = [o * (v[i] if isinstance(v, list) else v) for i, o in enumerate(out)]
+    return out
+
+
+def _from(*keys: str, px4: tuple[str, ...] | None = None) -> Any:
+    """A run-time value that starts from scenario value ``keys`` (or their product), the
+    default scenario's by default. ``px4`` names its parameters where the scenario field
+    does not (a derived value, or one from outside ``[autopilot]``)."""
+    return field(
+        default_factory=lambda: _initial(keys, _DEFAULT_SCENARIO),
+        metadata={"keys": keys, "px4": px4},
+    )
+
+
 @dataclass
 class AutopilotParams:
-    """Mutable gains and limits; the controller and commander read them every tick."""
+    """Mutable gains and limits; the controller and commander read them every tick.
 
-    k_r: list[float] = field(default_factory=lambda: [80.0, 80.0, 20.0])  # 1/s^2, scaled by J
-    k_w: list[float] = field(default_factory=lambda: [16.0, 16.0, 8.0])  # 1/s, scaled by J
-    k_i: list[float] = field(default_factory=lambda: [120.0, 120.0, 20.0])  # 1/s^3, scaled by J
-    att_i_limit: float = 0.3  # rad s: bound of the attitude error integral (anti-windup)
-    rate_max_rad_s: float = math.radians(360.0)
-    tilt_max_rad: float = math.radians(45.0)
-    pos_kp: list[float] = field(default_factory=lambda: [1.5, 1.5, 2.0])
-    vel_kp: list[float] = field(default_factory=lambda: [3.0, 3.0, 5.0])
-    vel_ki: list[float] = field(default_factory=lambda: [0.5, 0.5, 1.0])
-    vel_max_xy_m_s: float = 3.0
-    vel_max_z_m_s: float = 1.5
-    hover_thrust: float = 0.0  # 0 = computed from mass and T_max
-    offboard_loss_timeout_s: float = 0.5
-    offboard_loss_action: float = OBL_ACT_LAND
-    land_speed_m_s: float = 0.7
-    takeoff_alt_m: float = 1.0
-    auto_disarm_s: float = 2.0
-    preflight_disarm_s: float = 10.0  # PX4 COM_DISARM_PRFLT: armed but never took off
-    est_att_gain: float = 0.5
-    est_pos_gain: list[float] = field(default_factory=lambda: [2.0, 1.0, 0.3])
+    The scenario's units, but angles in radians (AutopilotConfig documents each value);
+    ``AutopilotParams()`` is the default scenario's.
+    """
+
+    k_r: list[float] = _from("autopilot.att_k_r")  # 1/s^2, scaled by J
+    k_w: list[float] = _from("autopilot.att_k_w")  # 1/s, scaled by J
+    # 1/s^3, scaled by J: k_I = att_k_i_ratio kW kR per axis (AutopilotConfig: why)
+    k_i: list[float] = _from(
+        "autopilot.att_k_i_ratio",
+        "autopilot.att_k_w",
+        "autopilot.att_k_r",
+        px4=("MC_ROLL_KI", "MC_PITCH_KI", "MC_YAW_KI"),
+    )
+    att_i_limit: float = _from("autopilot.att_i_limit")
+    rate_max_rad_s: float = _from("autopilot.rate_max_dps")
+    tilt_max_rad: float = _from("autopilot.tilt_max_deg")
+    pos_kp: list[float] = _from("autopilot.pos_kp")
+    vel_kp: list[float] = _from("autopilot.vel_kp")
+    vel_ki: list[float] = _from("autopilot.vel_ki")
+    vel_max_xy_m_s: float = _from("autopilot.vel_max_xy_m_s")
+    vel_max_z_m_s: float = _from("autopilot.vel_max_z_m_s")
+    hover_thrust: float = _from("autopilot.hover_thrust")  # 0 = computed from mass and T_max
+    land_speed_m_s: float = _from("autopilot.land_speed_m_s")
+    takeoff_alt_m: float = _from("mission.takeoff_alt_m", px4=("MIS_TAKEOFF_ALT",))
+    offboard_loss_timeout_s: float = _from("autopilot.offboard_loss_timeout_s")
+    offboard_loss_action: float = _from("autopilot.offboard_loss_action")  # the PX4 value
+    auto_disarm_s: float = _from("autopilot.auto_disarm_s")
+    preflight_disarm_s: float = _from("autopilot.preflight_disarm_s")
+    est_att_gain: float = _from("autopilot.estimator_att_gain")
+    est_pos_gain: list[float] = _from("autopilot.estimator_pos_gain")
 
     @classmethod
     def from_scenario(cls, sc: Scenario) -> AutopilotParams:
-        a = sc.autopilot
-        return cls(
-            k_r=list(a.att_k_r),
-            k_w=list(a.att_k_w),
-            # The loop s^3 + kW s^2 + kR s + kI (per unit J) is stable for kI < kW kR / j, with
-            # j the ratio of the true to the modelled inertia. Pushing on a surface the vehicle
-            # pivots about the tool tip: j = (J + m r^2) / J ~ 12 for the 0.5 m arm, so kI must
-            # stay below kW kR / 12; 0.03 kW kR keeps a 2.7x margin there (a limit cycle of
-            # +-0.7 deg of roll in contact with 0.1) and an integral time kR / kI ~ 2 s in flight.
-            k_i=[a.att_k_i_ratio * a.att_k_w[i] * a.att_k_r[i] for i in range(3)],
-            rate_max_rad_s=math.radians(a.rate_max_dps),
-            tilt_max_rad=math.radians(a.tilt_max_deg),
-            pos_kp=list(a.pos_kp),
-            vel_kp=list(a.vel_kp),
-            vel_ki=list(a.vel_ki),
-            hover_thrust=a.hover_thrust,
-            offboard_loss_timeout_s=a.offboard_loss_timeout_s,
-            offboard_loss_action=OBL_ACT_HOLD if a.offboard_loss_action == "hold" else OBL_ACT_LAND,
-            land_speed_m_s=a.land_speed_m_s,
-            takeoff_alt_m=sc.mission.takeoff_alt_m,
-            auto_disarm_s=a.auto_disarm_s,
-            est_att_gain=a.estimator_att_gain,
-            est_pos_gain=list(a.estimator_pos_gain),
-        )
+        return cls(**{f.name: _initial(f.metadata["keys"], sc) for f in dataclasses.fields(cls)})
+
+
+# PX4's COM_OBL_RC_ACT value that lands; the others hold position (PROTOCOLS.md section 2).
+OBL_ACT_LAND = float(
+    scenario_field("autopilot.offboard_loss_action").metadata["px4_enum"].index("land")
+)
 
 
 @dataclass(frozen=True)
@@ -98,33 +144,27 @@ class ParamSpec:
     integer: bool = False  # PX4 INT32 (bytewise on the wire, PROTOCOLS.md sec. 2) or FLOAT
 
 
-def _axes(names: tuple[str, str, str], attr: str, lo: float, hi: float) -> list[ParamSpec]:
-    return [ParamSpec(names[i], attr, i, lo, hi) for i in range(3)]
+def _specs(f: dataclasses.Field[Any]) -> list[ParamSpec]:
+    """The PARAM entries of one AutopilotParams attribute, from its scenario fields' schema:
+    the wire value is the scenario value (the product's range for a product)."""
+    metas = [scenario_field(k).metadata for k in f.metadata["keys"]]
+    names: tuple[str, ...] = f.metadata["px4"] or metas[0]["px4"]
+    enum = metas[0]["px4_enum"]
+    if enum is not None:
+        lo, hi = 0.0, float(len(enum) - 1)
+    else:
+        assert len(metas) == 1 or all(m["min"] >= 0.0 for m in metas), "a product's range"
+        lo = math.prod(m["min"] for m in metas)
+        hi = math.prod(m["max"] for m in metas)
+    scale = math.prod(_scale(m) for m in metas)
+    return [
+        ParamSpec(n, f.name, None if len(names) == 1 else i, lo, hi, scale, enum is not None)
+        for i, n in enumerate(names)
+    ]
 
 
-PARAM_TABLE: tuple[ParamSpec, ...] = (
-    *_axes(("MC_ROLL_KR", "MC_PITCH_KR", "MC_YAW_KR"), "k_r", 0.0, 5000.0),
-    *_axes(("MC_ROLL_KW", "MC_PITCH_KW", "MC_YAW_KW"), "k_w", 0.0, 500.0),
-    *_axes(("MC_ROLL_KI", "MC_PITCH_KI", "MC_YAW_KI"), "k_i", 0.0, 50000.0),
-    ParamSpec("MC_ATT_I_LIM", "att_i_limit", None, 0.0, 10.0),
-    ParamSpec("MC_RATE_MAX", "rate_max_rad_s", None, 10.0, 3600.0, math.pi / 180.0),
-    ParamSpec("MPC_TILTMAX_AIR", "tilt_max_rad", None, 5.0, 89.0, math.pi / 180.0),
-    *_axes(("MPC_X_P", "MPC_Y_P", "MPC_Z_P"), "pos_kp", 0.0, 50.0),
-    *_axes(("MPC_X_VEL_P", "MPC_Y_VEL_P", "MPC_Z_VEL_P"), "vel_kp", 0.0, 100.0),
-    *_axes(("MPC_X_VEL_I", "MPC_Y_VEL_I", "MPC_Z_VEL_I"), "vel_ki", 0.0, 100.0),
-    ParamSpec("MPC_XY_VEL_MAX", "vel_max_xy_m_s", None, 0.1, 20.0),
-    ParamSpec("MPC_Z_VEL_MAX", "vel_max_z_m_s", None, 0.1, 10.0),
-    ParamSpec("MPC_THR_HOVER", "hover_thrust", None, 0.0, 1.0),
-    ParamSpec("MPC_LAND_SPEED", "land_speed_m_s", None, 0.05, 5.0),
-    ParamSpec("MIS_TAKEOFF_ALT", "takeoff_alt_m", None, 0.2, 50.0),
-    ParamSpec("COM_OF_LOSS_T", "offboard_loss_timeout_s", None, 0.05, 30.0),
-    ParamSpec("COM_OBL_RC_ACT", "offboard_loss_action", None, 0.0, 5.0, integer=True),
-    ParamSpec("COM_DISARM_LAND", "auto_disarm_s", None, 0.0, 60.0),
-    ParamSpec("COM_DISARM_PRFLT", "preflight_disarm_s", None, 0.0, 600.0),
-    ParamSpec("ATT_W_ACC", "est_att_gain", None, 0.0, 50.0),
-    ParamSpec("EKF_POS_GAIN", "est_pos_gain", 0, 0.0, 100.0),
-    ParamSpec("EKF_VEL_GAIN", "est_pos_gain", 1, 0.0, 100.0),
-    ParamSpec("EKF_ABIAS_GAIN", "est_pos_gain", 2, 0.0, 100.0),
+PARAM_TABLE: tuple[ParamSpec, ...] = tuple(
+    s for f in dataclasses.fields(AutopilotParams) for s in _specs(f)
 )
 assert all(len(p.name) <= 16 for p in PARAM_TABLE), "MAVLink param_id holds 16 characters"
 

@@ -73,8 +73,8 @@ def test_closed_loop_attitude_converges() -> None:
     w = np.zeros(3)
     Jm = np.diag(J)
     Rd = frames.euler_to_rot(-0.1, 0.05, -0.3)
-    dt = 0.001
-    for _ in range(5000):
+    dt = 0.004  # the control period, one per HIL_SENSOR
+    for _ in range(10000):
         M: np.ndarray = np.asarray(
             ctl.update(dt, r9(R), (float(w[0]), float(w[1]), float(w[2])), r9(Rd))
         )
@@ -84,7 +84,7 @@ def test_closed_loop_attitude_converges() -> None:
         u, _, vt = np.linalg.svd(R)
         R = u @ vt
     ang = math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(Rd.T @ R) - 1) / 2))))
-    # 5 s: > 20 time constants of the 4.5 rad/s yaw loop, the integral settled too
+    # 40 s: the integral settled too, > 3 of yaw's integral times 1 / (att_k_i_ratio kW) = 12.5 s
     assert ang < 0.05
 
 
