@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import fcntl
 import hashlib
 import json
@@ -33,7 +34,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -41,8 +42,9 @@ from typing import IO, Any
 from firmware_interface import tap
 from firmware_interface.companion_clock import END_TAIL_US
 from firmware_interface.link import parse_url
-from firmware_interface.scenario import Scenario, ScenarioError, resolve, to_dict
+from firmware_interface.scenario import Scenario, ScenarioError, load_case, resolve, to_dict
 from udt_sitl import model
+from udt_sitl.paper_table import print_table, table_rows
 from udt_sitl.sitl import (
     ArduPilotSitl,
     Claim,
@@ -61,6 +63,9 @@ START_TIMEOUT_S = 60.0
 #: time at the run's speed): the autopilot's last answers on a loaded 2-CPU machine
 PLANT_END_WAIT_S = 5.0
 LOCKSTEP_MODES = ("pipelined", "exact")
+AUTOPILOTS = ("sim", "px4", "ardupilot")
+UNTIL = ("mission", "plant")
+SPEED_RANGE = (0.01, 1000.0)  # --speed: real-time factors the plant can pace
 
 
 class LaunchError(RuntimeError):
@@ -675,39 +680,82 @@ def claim_run_folder(out: Path) -> Iterator[Path]:
         fh.close()
 
 
+@dataclass(frozen=True)
+class RunOptions:
+    """How one run goes (``run``): the CLI builds one from its flags; ``demo``, the tests and
+    tools/ build theirs directly. The scenario says what is flown, these how it is run."""
+
+    autopilot: str = "sim"  # sim (udt-autopilot), px4 or ardupilot (real SITL binaries)
+    realtime: bool = False  # pace the plant on the wall clock (else full lockstep)
+    speed: float = 1.0  # real-time factor with realtime
+    lockstep: str = "pipelined"  # or exact (docs/INTERFACES.md)
+    pin_cpus: bool = True
+    record: bool = True  # the Rerun recording
+    spawn: bool = False  # a viewer on the live run
+    signing: bool = True  # MAVLink 2 signing on the companion <-> udt-autopilot link
+    gcs: str | None = None  # udt-autopilot's GCS link (udpout:HOST:PORT); None: a free port
+    until: str = "mission"  # the run ends with the mission, or with the plant
+    wall_timeout_s: float | None = None  # None: from the scenario's duration
+    #: the launcher's work at idle priority in a pinned lockstep run (``_wait_at_idle_priority``);
+    #: None: yes unless ``during`` acts on the live run and needs its phase as it happens
+    idle_pump: bool | None = None
+    echo: Callable[[str], None] | None = None  # every line the programs print
+    progress: Callable[[str], None] | None = None  # the phase and rate lines
+    during: Callable[[Stack], None] | None = None  # called with the live stack at every pump
+    offboard_via: Callable[[int], int] | None = None  # the companion's port -> a proxy's port
+
+    def __post_init__(self) -> None:
+        if self.autopilot not in AUTOPILOTS:
+            raise LaunchError(f"unsupported autopilot {self.autopilot!r}: {', '.join(AUTOPILOTS)}")
+        if self.lockstep not in LOCKSTEP_MODES:
+            raise LaunchError(
+                f"unsupported lockstep {self.lockstep!r}: {' or '.join(LOCKSTEP_MODES)}"
+            )
+        if self.until not in UNTIL:
+            raise LaunchError(f"unsupported until {self.until!r}: {' or '.join(UNTIL)}")
+        if not (SPEED_RANGE[0] <= self.speed <= SPEED_RANGE[1]):
+            raise ScenarioError(
+                "--speed", self.speed, f"valid range is [{SPEED_RANGE[0]:g}, {SPEED_RANGE[1]:g}]"
+            )
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> RunOptions:
+        """The options of ``udt-sitl run``'s flags (``add_run_arguments``)."""
+        return cls(
+            autopilot=args.autopilot,
+            realtime=args.realtime,
+            speed=args.speed,
+            lockstep=args.lockstep,
+            pin_cpus=not args.no_pin,
+            record=not args.no_record,
+            spawn=args.spawn,
+            signing=not args.no_signing,
+            gcs=args.gcs,
+            echo=(lambda line: print(line, file=sys.stderr)) if args.verbose else None,
+            progress=lambda line: print(f"udt-sitl: {line}", file=sys.stderr, flush=True),
+        )
+
+
 def run(
     scenario: Scenario,
     out_dir: str | Path,
-    *,
-    autopilot: str = "sim",
-    realtime: bool = False,
-    speed: float = 1.0,
-    spawn: bool = False,
-    record: bool = True,
-    echo: Callable[[str], None] | None = None,
-    progress: Callable[[str], None] | None = None,
-    wall_timeout_s: float | None = None,
-    during: Callable[[Stack], None] | None = None,
-    offboard_via: Callable[[int], int] | None = None,
-    until: str = "mission",
-    lockstep: str = "pipelined",
-    pin_cpus: bool = True,
-    idle_pump: bool | None = None,
-    signing: bool = True,
-    gcs: str | None = None,
+    options: RunOptions | None = None,
+    **changes: Any,
 ) -> RunResult:
     """One whole run; refuses an infeasible pose before anything starts (ModelError).
 
-    idle_pump: the launcher's own work of a pinned lockstep run at idle priority
-    (``_wait_at_idle_priority``); it may then fall behind the run by seconds of sim time and
-    catch up. None (the default) means yes unless ``during`` is given: a hook that acts on the
-    live run (a test killing a program in a mission phase) needs the phase as it happens."""
+    ``options`` (default ``RunOptions()``) with ``changes`` applied: ``run(s, out,
+    record=False)`` is ``run(s, out, RunOptions(record=False))``."""
+    opts = dataclasses.replace(options or RunOptions(), **changes)
     t_wall0 = time.monotonic()  # wall_time_s and the start-up include the checks below
     pose = desired_pose(scenario)  # raises before flight
     from udt_sitl.mission import plan_mission
 
     plan_mission(scenario)  # the arm's limits and the approach geometry (MissionPlanError)
-    if not realtime and scenario.autopilot.companion_timeout_s >= scenario.run.lockstep_timeout_s:
+    if (
+        not opts.realtime
+        and scenario.autopilot.companion_timeout_s >= scenario.run.lockstep_timeout_s
+    ):
         raise ScenarioError(
             "autopilot.companion_timeout_s",
             scenario.autopilot.companion_timeout_s,
@@ -716,127 +764,125 @@ def run(
         )
     out = Path(out_dir)
     with claim_run_folder(out):  # refused with one line when it is in use or not writable
-        return _run_claimed(
-            scenario, out, pose, t_wall0, autopilot=autopilot, realtime=realtime, speed=speed,
-            spawn=spawn, record=record, echo=echo, progress=progress,
-            wall_timeout_s=wall_timeout_s, during=during, offboard_via=offboard_via,
-            until=until, lockstep=lockstep, pin_cpus=pin_cpus, idle_pump=idle_pump,
-            signing=signing, gcs=gcs,
-        )  # fmt: skip
+        return _Session(scenario, out, pose, t_wall0, opts).run()
 
 
-def _run_claimed(
-    scenario: Scenario,
-    out: Path,
-    pose: model.Pose,
-    t_wall0: float,
-    *,
-    autopilot: str,
-    realtime: bool,
-    speed: float,
-    spawn: bool,
-    record: bool,
-    echo: Callable[[str], None] | None,
-    progress: Callable[[str], None] | None,
-    wall_timeout_s: float | None,
-    during: Callable[[Stack], None] | None,
-    offboard_via: Callable[[int], int] | None,
-    until: str,
-    lockstep: str,
-    pin_cpus: bool,
-    idle_pump: bool | None,
-    signing: bool,
-    gcs: str | None,
-) -> RunResult:
-    """The run once its folder is claimed (``run``)."""
-    rrd = out / "recording.rrd"
-    recorder = None
-    stack = Stack(
-        scenario,
-        out,
-        autopilot=autopilot,
-        realtime=realtime,
-        speed=speed,
-        echo=echo,
-        offboard_via=offboard_via,
-        lockstep=lockstep,
-        pin_cpus=pin_cpus,
-        signing=signing,
-        gcs=gcs,
-    )
-    tails = {k: Tail(p) for k, p in stack.files.items()}
-    records: list[dict[str, Any]] = []
-    phase = ["START"]
-    last_progress = [0.0]
-    last_flush = [0.0]
-    t_first_sim: list[float | None] = [None]  # wall clock when sim time was first seen running
+class _Session:
+    """One run once its folder is claimed: the stack, the record tails, the recorder and the
+    progress line (``run``)."""
 
-    def pump() -> None:
-        for tl in tails.values():
+    def __init__(
+        self, scenario: Scenario, out: Path, pose: model.Pose, t_wall0: float, opts: RunOptions
+    ) -> None:
+        self.scenario = scenario
+        self.out = out
+        self.pose = pose
+        self.t_wall0 = t_wall0
+        self.opts = opts
+        self.rrd = out / "recording.rrd"
+        self.recorder: Any = None  # udt_sitl.recorder.Recorder once open (Rerun imported late)
+        self.recorder_lock = threading.Lock()  # the idle worker, or the end of an interrupted run
+        self.stack = Stack(
+            scenario,
+            out,
+            autopilot=opts.autopilot,
+            realtime=opts.realtime,
+            speed=opts.speed,
+            echo=opts.echo,
+            offboard_via=opts.offboard_via,
+            lockstep=opts.lockstep,
+            pin_cpus=opts.pin_cpus,
+            signing=opts.signing,
+            gcs=opts.gcs,
+        )
+        self.tails = {k: Tail(p) for k, p in self.stack.files.items()}
+        self.records: list[dict[str, Any]] = []
+        self.phase = "START"
+        self.last_progress = 0.0
+        self.last_flush = 0.0
+        self.t_first_sim: float | None = None  # wall clock when sim time was first seen running
+
+    def _take(self, new: list[dict[str, Any]]) -> None:
+        self.records.extend(new)
+        if self.recorder is not None:
+            self.recorder.add(new)
+
+    def pump(self) -> None:
+        """The records so far into the summary's list and the recording, and the progress."""
+        progress = self.opts.progress
+        for tl in self.tails.values():
             new = tl.read()
             if not new:
                 continue
-            records.extend(new)
-            if recorder is not None:
-                recorder.add(new)
-            if t_first_sim[0] is None and any(r.get("t", 0) > 0 for r in new):
-                t_first_sim[0] = time.monotonic()  # sim time runs: start-up is over
+            self._take(new)
+            if self.t_first_sim is None and any(r.get("t", 0) > 0 for r in new):
+                self.t_first_sim = time.monotonic()  # sim time runs: start-up is over
             for r in new:
                 p = r.get("p")
                 if p == "companion/phase":
-                    phase[0] = str(r.get("s"))
+                    self.phase = str(r.get("s"))
                     if progress is not None:
-                        progress(f"phase {phase[0]}: {r.get('why', '')}")
+                        progress(f"phase {self.phase}: {r.get('why', '')}")
                 elif p == "companion/statustext" and progress is not None:
                     progress(f"autopilot says: {r.get('s')}")
         now = time.monotonic()
-        if progress is not None and now - last_progress[0] >= 1.0:
-            last_progress[0] = now
+        if progress is not None and now - self.last_progress >= 1.0:
+            self.last_progress = now
             t_sim = (
-                max((r["t"] for r in records[-200:] if isinstance(r.get("t"), int)), default=0)
+                max((r["t"] for r in self.records[-200:] if isinstance(r.get("t"), int)), default=0)
                 * 1e-6
             )
-            wall = now - t_wall0
+            wall = now - self.t_wall0
             progress(
-                f"phase {phase[0]:<14} sim {t_sim:6.1f} s  wall {wall:6.1f} s  rtf {t_sim / wall if wall > 0 else 0:5.1f}x"
+                f"phase {self.phase:<14} sim {t_sim:6.1f} s  wall {wall:6.1f} s  rtf {t_sim / wall if wall > 0 else 0:5.1f}x"
             )
-        if recorder is not None and now - last_flush[0] >= 0.5:
-            last_flush[0] = now
-            recorder.flush()  # column batches twice a second: the viewer stays live
-        stack.phase = phase[0]
-        if during is not None:
-            during(stack)
+        if self.recorder is not None and now - self.last_flush >= 0.5:
+            self.last_flush = now
+            self.recorder.flush()  # column batches twice a second: the viewer stays live
+        self.stack.phase = self.phase
+        if self.opts.during is not None:
+            self.opts.during(self.stack)
 
-    recorder_lock = threading.Lock()
-
-    def open_recorder() -> None:
-        nonlocal recorder
-        with recorder_lock:  # the idle worker, or the end of an interrupted run
-            if record and recorder is None:
+    def open_recorder(self) -> None:
+        with self.recorder_lock:
+            if self.opts.record and self.recorder is None:
                 # after the start: importing Rerun overlaps the programs' start-up
                 from udt_sitl.recorder import Recorder
 
-                recorder = Recorder(rrd, scenario, spawn=spawn)
+                self.recorder = Recorder(self.rrd, self.scenario, spawn=self.opts.spawn)
 
-    try:
-        stack.start()
-        if progress is not None:
-            progress(f"ground station: {stack.gcs_description()}")
-        limit = (
-            wall_timeout_s
-            if wall_timeout_s is not None
-            else max(120.0, scenario.run.duration_s * (2.0 / speed if realtime else 1.0) + 120.0)
-        )
-        if idle_pump is None:
-            idle_pump = during is None
-        if stack.cpus and not spawn and idle_pump:
-            # the recorder opened in the idle worker: the Rerun SDK's threads inherit its policy
-            # (not with --spawn: the viewer would inherit it too)
-            _wait_at_idle_priority(stack, limit, pump, until, first=open_recorder)
-        else:
-            open_recorder()
-            stack.wait(limit, on_tick=pump, until=until)
-    finally:
+    def run(self) -> RunResult:
+        opts, stack = self.opts, self.stack
+        try:
+            stack.start()
+            if opts.progress is not None:
+                opts.progress(f"ground station: {stack.gcs_description()}")
+            limit = (
+                opts.wall_timeout_s
+                if opts.wall_timeout_s is not None
+                else max(
+                    120.0,
+                    self.scenario.run.duration_s * (2.0 / opts.speed if opts.realtime else 1.0)
+                    + 120.0,
+                )
+            )
+            idle_pump = opts.during is None if opts.idle_pump is None else opts.idle_pump
+            if stack.cpus and not opts.spawn and idle_pump:
+                # the recorder opened in the idle worker: the Rerun SDK's threads inherit its
+                # policy (not with --spawn: the viewer would inherit it too)
+                _wait_at_idle_priority(
+                    stack, limit, self.pump, opts.until, first=self.open_recorder
+                )
+            else:
+                self.open_recorder()
+                stack.wait(limit, on_tick=self.pump, until=opts.until)
+        finally:
+            self._end()
+        return self._result()
+
+    def _end(self) -> None:
+        """Stop the programs; the recording gets every record they wrote."""
+        stack = self.stack
         # the companion may still be landing when the plant ends, and udt-autopilot ends by
         # itself once the plant has (a SIGTERM while it shuts down would kill it outright):
         # give them a moment
@@ -849,49 +895,51 @@ def _run_claimed(
                 with contextlib.suppress(subprocess.TimeoutExpired):
                     prog.proc.wait(timeout=5.0)
         stack.stop()
-        wall = time.monotonic() - t_wall0
+        self.wall = time.monotonic() - self.t_wall0
         if stack.programs:
             # interrupted before the idle worker opened it: the recording still gets what ran
-            open_recorder()
-        pump_final = [tl.read() for tl in tails.values()]
-        for new in pump_final:
-            records.extend(new)
-            if recorder is not None:
-                recorder.add(new)
-        if recorder is not None:
-            recorder.close()
-    codes = stack.returncodes()
-    summary = summarize(
-        records,
-        scenario,
-        wall_time_s=wall,
-        recording=str(rrd) if record else "",
-        mission_exit_ok=codes.get("companion") == 0,
-    )
-    # Start-up (imports, PyBullet, the rendezvous) apart from the running loop.
-    plant = stack.programs.get("plant")
-    st = plant.status if plant is not None else []
-    if len(st) >= 2 and st[-1][0] > st[0][0]:
-        # The loop's own rate: sim time between the plant's first and last status lines over
-        # the wall time between their arrival (start-up and shut-down apart); start-up ends
-        # where that rate puts sim time 0.
-        (w0, s0), (w1, s1) = st[0], st[-1]
-        rate = (s1 - s0) / (w1 - w0)
-        summary["rtf_running"] = rate
-        summary["wall_startup_s"] = max(0.0, w0 - s0 / rate - t_wall0)
-    else:  # too short a run for two status lines: from the records' first sim time to the end
-        t_run0 = t_first_sim[0] if t_first_sim[0] is not None else t_wall0
-        summary["wall_startup_s"] = t_run0 - t_wall0
-        running = wall - (t_run0 - t_wall0)
-        summary["rtf_running"] = summary["sim_time_s"] / running if running > 0 else float("nan")
-    summary["returncodes"] = codes
-    summary["why_not_ok"] = [] if summary["mission_ok"] else why_not_ok(stack, codes, summary)
-    summary["lockstep"] = "realtime" if realtime else stack.lockstep
-    summary["signed"] = stack.signing_key is not None
-    summary["cpus"] = stack.cpus
-    summary["force_model_n"] = float(pose.force_n)
-    (out / "summary.json").write_text(json.dumps(json_safe(summary), indent=2) + "\n")
-    return RunResult(summary, codes, out, {n: p.lines for n, p in stack.programs.items()})
+            self.open_recorder()
+        for tl in self.tails.values():
+            self._take(tl.read())
+        if self.recorder is not None:
+            self.recorder.close()
+
+    def _result(self) -> RunResult:
+        stack, opts, wall = self.stack, self.opts, self.wall
+        codes = stack.returncodes()
+        summary = summarize(
+            self.records,
+            self.scenario,
+            wall_time_s=wall,
+            recording=str(self.rrd) if opts.record else "",
+            mission_exit_ok=codes.get("companion") == 0,
+        )
+        # Start-up (imports, PyBullet, the rendezvous) apart from the running loop.
+        plant = stack.programs.get("plant")
+        st = plant.status if plant is not None else []
+        if len(st) >= 2 and st[-1][0] > st[0][0]:
+            # The loop's own rate: sim time between the plant's first and last status lines
+            # over the wall time between their arrival (start-up and shut-down apart); start-up
+            # ends where that rate puts sim time 0.
+            (w0, s0), (w1, s1) = st[0], st[-1]
+            rate = (s1 - s0) / (w1 - w0)
+            summary["rtf_running"] = rate
+            summary["wall_startup_s"] = max(0.0, w0 - s0 / rate - self.t_wall0)
+        else:  # too short for two status lines: from the records' first sim time to the end
+            t_run0 = self.t_first_sim if self.t_first_sim is not None else self.t_wall0
+            summary["wall_startup_s"] = t_run0 - self.t_wall0
+            running = wall - (t_run0 - self.t_wall0)
+            summary["rtf_running"] = (
+                summary["sim_time_s"] / running if running > 0 else float("nan")
+            )
+        summary["returncodes"] = codes
+        summary["why_not_ok"] = [] if summary["mission_ok"] else why_not_ok(stack, codes, summary)
+        summary["lockstep"] = "realtime" if opts.realtime else stack.lockstep
+        summary["signed"] = stack.signing_key is not None
+        summary["cpus"] = stack.cpus
+        summary["force_model_n"] = float(self.pose.force_n)
+        (self.out / "summary.json").write_text(json.dumps(json_safe(summary), indent=2) + "\n")
+        return RunResult(summary, codes, self.out, {n: p.lines for n, p in stack.programs.items()})
 
 
 def _wait_at_idle_priority(
@@ -1080,14 +1128,19 @@ def why_not_ok(stack: Stack, codes: dict[str, int | None], summary: dict[str, An
 
 
 def run_from_args(args: argparse.Namespace) -> int:
+    """``udt-sitl run``: the run of the flags, its summary printed; exit 0 when mission_ok."""
     s = scenario_from_args(args)
     desired_pose(s)  # refuse before anything starts
-    out = Path(args.out or f"runs/{s.name}")
-    if args.realtime and not (0.01 <= args.speed <= 1000):
-        raise ScenarioError("--speed", args.speed, "valid range is [0.01, 1000]")
+    return run_and_report(
+        s, Path(args.out or f"runs/{s.name}"), RunOptions.from_args(args), args.json
+    )
+
+
+def run_and_report(s: Scenario, out: Path, opts: RunOptions, as_json: bool = False) -> int:
+    """One run with its folder named first and its summary printed (``udt-sitl run``, demo)."""
     print(f"udt-sitl: {s.name}: beta {s.surface.beta_deg:g} deg, run folder {out}", file=sys.stderr)
     try:
-        res = _run_args(s, out, args)
+        res = run(s, out, opts)
     except KeyboardInterrupt:
         # run() has stopped the programs and closed the recording on its way out
         print(
@@ -1095,7 +1148,7 @@ def run_from_args(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 130
-    if args.json:
+    if as_json:
         print(json.dumps(json_safe(res.summary)))
     else:
         print_summary(res.summary)
@@ -1103,65 +1156,22 @@ def run_from_args(args: argparse.Namespace) -> int:
     return 0 if res.summary["mission_ok"] else 1
 
 
-def _run_args(s: Scenario, out: Path, args: argparse.Namespace) -> RunResult:
-    return run(
-        s,
-        out,
-        autopilot=args.autopilot,
-        realtime=args.realtime,
-        speed=args.speed,
-        spawn=args.spawn,
-        record=not args.no_record,
-        signing=not getattr(args, "no_signing", False),
-        gcs=getattr(args, "gcs", None),
-        lockstep=getattr(args, "lockstep", "pipelined"),
-        pin_cpus=not getattr(args, "no_pin", False),
-        echo=(lambda line: print(line, file=sys.stderr)) if args.verbose else None,
-        progress=lambda line: print(f"udt-sitl: {line}", file=sys.stderr, flush=True),
-    )
-
-
-def demo(args: argparse.Namespace) -> int:
+def demo(out: str | Path = "runs/demo") -> int:
     """``make demo``: the paper's model table, then the closed-loop run of case 3 with a recording."""
-    from udt_sitl.cli import _print_table, table_rows
-
     print("The paper's Table I from the static-equilibrium model:")
-    _print_table(table_rows())
+    print_table(table_rows())
     print(
         "\nClosed loop, case 3 (beta -60 deg, phi_d -10 deg), plant + autopilot + companion in lockstep:"
     )
-    ns = argparse.Namespace(
-        case=3,
-        scenario=None,
-        beta_deg=None,
-        roll_deg=None,
-        force_n=None,
-        autopilot="sim",
-        observer=None,
-        duration=None,
-        seed=None,
-        out=getattr(args, "out", "runs/demo"),
-        json=False,
-        spawn=False,
-        realtime=False,
-        speed=1.0,
-        no_record=False,
-        no_signing=False,
-        verbose=False,
-    )
-    rc = run_from_args(ns)
-    print("\nOpen the timeline with:  .venv/bin/rerun " + str(Path(ns.out) / "recording.rrd"))
+    opts = RunOptions(progress=lambda line: print(f"udt-sitl: {line}", file=sys.stderr, flush=True))
+    rc = run_and_report(load_case(3), Path(out), opts)
+    print("\nOpen the timeline with:  .venv/bin/rerun " + str(Path(out) / "recording.rrd"))
     return rc
-
-
-def main(argv: Sequence[str] | None = None) -> int:  # pragma: no cover - udt_sitl.cli is the entry
-    from udt_sitl.cli import main as cli_main
-
-    return cli_main(["run", *(argv or [])])
 
 
 __all__ = [
     "LaunchError",
+    "RunOptions",
     "RunResult",
     "Stack",
     "add_run_arguments",
@@ -1169,6 +1179,7 @@ __all__ = [
     "demo",
     "model",
     "run",
+    "run_and_report",
     "run_from_args",
     "scenario_toml",
     "tap",
