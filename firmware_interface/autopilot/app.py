@@ -25,6 +25,7 @@ from pymavlink.dialects.v20 import common as mav
 
 from firmware_interface import frames
 from firmware_interface.autopilot import commander as cmdr
+from firmware_interface.autopilot import offboard_api as oa
 from firmware_interface.autopilot.commander import Commander
 from firmware_interface.autopilot.control import (
     AttitudeController,
@@ -221,8 +222,6 @@ class Autopilot:
         return True, "ok"
 
     def sensor_health_bits(self) -> int:
-        from firmware_interface.autopilot import offboard_api as oa
-
         t = self.t_us
         bits = 0
         s = self.sensor_seen_us

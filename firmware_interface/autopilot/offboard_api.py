@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import struct
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
@@ -32,12 +32,10 @@ from pymavlink.mavftp_op import FTP_OP, OP_Ack, OP_Nack
 
 from firmware_interface.autopilot import commander as cmdr
 from firmware_interface.autopilot import params as prm
+from firmware_interface.autopilot.estimator import AttitudeEstimator, PositionEstimator
 from firmware_interface.dialects import int32_as_param_float, param_float_as_int32
 from firmware_interface.frames import ned_to_geodetic, rot_to_quat
 from firmware_interface.link import Dispatcher, Link
-
-if TYPE_CHECKING:
-    from firmware_interface.autopilot.app import Autopilot
 
 __all__ = [
     "GCS_RATES_HZ",
@@ -45,6 +43,7 @@ __all__ = [
     "W_NAMED_VALUE_FLOAT",
     "OffboardServer",
     "StreamTable",
+    "Vehicle",
 ]
 
 SYSID = 1
@@ -249,10 +248,44 @@ class StreamTable:
 _NOTHING_DUE: list[int] = []  # shared, never appended to: due() of a quiet tick allocates nothing
 
 
+class Vehicle(Protocol):
+    """What an offboard server reads from and asks of the autopilot it serves (udt-autopilot's
+    ``Autopilot``): its clock, estimate, setpoints and outputs, and the commands it may give."""
+
+    t_us: int
+    t_ms: int
+    att: AttitudeEstimator
+    pos: PositionEstimator
+    commander: cmdr.Commander
+    params: prm.AutopilotParams
+    servers: list[OffboardServer]
+    companion_active: bool
+    home_ned: list[float]
+    last_gps: dict[str, Any] | None
+    sensor_wire: tuple[Any, ...] | None  # the last HIL_SENSOR's wire values
+    acc_frd: tuple[float, float, float]
+    R: tuple[float, ...]  # body to NED, row-major 3x3
+    R_d: tuple[float, ...]  # the attitude setpoint, the same layout
+    omega_d: tuple[float, float, float]
+    thrust_u: float
+    controls: list[float]
+
+    def euler(self) -> tuple[float, float, float]: ...
+    def arming_checks(self) -> tuple[bool, str]: ...
+    def sensor_health_bits(self) -> int: ...
+    def cmd_arm(self, force: bool) -> tuple[bool, str]: ...
+    def cmd_set_mode(self, mode: cmdr.Mode) -> tuple[bool, str]: ...
+    def cmd_set_actuator(self, p: tuple[float, ...]) -> None: ...
+    def on_params_changed(self) -> None: ...
+    def on_external_position(self, pos_ned: tuple[float, float, float]) -> None: ...
+    def on_attitude_target(self, msg: Any) -> None: ...
+    def on_position_target(self, msg: Any) -> None: ...
+
+
 class OffboardServer:
     """One MAVLink link of the autopilot (the onboard API or the GCS)."""
 
-    def __init__(self, ap: Autopilot, link: Link, rates_hz: dict[int, float], name: str) -> None:
+    def __init__(self, ap: Vehicle, link: Link, rates_hz: dict[int, float], name: str) -> None:
         self.ap = ap
         self.link = link
         self.name = name

@@ -17,7 +17,7 @@ Telemetry: ArduPilot reports motors in SERVO_OUTPUT_RAW (PWM us), not ACTUATOR_O
 
 from __future__ import annotations
 
-from firmware_interface.dialects import (
+from firmware_interface.dialects.base import (
     MAV_CMD_DO_SET_SERVO,
     PWM_MAX_US,
     PWM_MIN_US,

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 
-from firmware_interface.dialects import (
+from firmware_interface.dialects.base import (
     MAV_CMD_DO_SET_ACTUATOR,
     ArmServoConfig,
     Dialect,
