@@ -11,7 +11,12 @@ Rows (CPU time, `time.process_time`, best of --repeat runs of --number calls eac
   step (ATTITUDE_QUATERNION, LOCAL_POSITION_NED, ACTUATOR_OUTPUT_STATUS, NAMED_VALUE_FLOAT,
   HIGHRES_IMU) in one datagram, as in ``tools/bench_companion.py``;
 * ``px4_sim ...``: the plant / autopilot codec calls of every 4 ms tick (MavlinkPacker,
-  FrameParser.feed, decode_hil_sensor, decode_hil_actuator_controls), ours only.
+  FrameParser.feed, decode_hil_sensor, decode_hil_actuator_controls); the packers and
+  FrameParser.feed against pymavlink's ``pack`` / ``parse_buffer`` of the same messages, the
+  payload decoders ours only;
+* ``autopilot ...``: the simulated autopilot's hot paths, its HIGHRES_IMU stream frame
+  (``offboard_api.frame_flat``) and its simulator-link read (``SimConnection._split``), against
+  pymavlink.
 """
 
 from __future__ import annotations
@@ -29,6 +34,8 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from firmware_interface import px4_sim
+from firmware_interface.autopilot import offboard_api
+from firmware_interface.autopilot.sim_side import SimConnection
 from firmware_interface.link import Link, mavlink2
 
 
@@ -66,6 +73,10 @@ def _messages() -> list[Any]:
             0,
         ),
         m.MAVLink_heartbeat_message(2, 12, 129, 393216, 4, 3),
+        m.MAVLink_set_attitude_target_message(
+            1234, 1, 1, 0x07, [0.99, 0.01, -0.02, 0.1], 0.0, 0.0, 0.0, 0.55
+        ),
+        m.MAVLink_hil_actuator_controls_message(1234567, [0.5] * 4 + [0.0] * 12, 129, 1),
     ]
 
 
@@ -125,26 +136,71 @@ def run(number: int, repeat: int) -> dict[str, dict[str, float]]:
     def nvf() -> bytes:
         return packer.named_value_float(1234, b"ARM_JOINT", 0.25)
 
+    pm = mavlink2.MAVLink(None, 1, 200)
+    pm.robust_parsing = True
+    pm_sensor = pm.hil_sensor_encode(1234567, *acc, *gyro, *mag, 1013.0, 0.0, 10.0, 20.0, 0x1FFF, 0)
+    pm_act = pm.hil_actuator_controls_encode(1234567, controls, 129, 1)
     tick_in = sensor() + state_q()  # what the autopilot reads per plant tick (GPS less often)
     act_frame = act()
     parser = px4_sim.FrameParser()
     sensor_payload = parser.feed(sensor())[0].payload
     act_payload = parser.feed(act_frame)[0].payload
-    for name, fn in (
-        ("px4_sim hil_sensor", sensor),
-        ("px4_sim hil_gps", gps),
-        ("px4_sim hil_state_quaternion", state_q),
-        ("px4_sim hil_actuator_controls", act),
-        ("px4_sim named_value_float", nvf),
-        ("px4_sim FrameParser.feed sensor+state_q", lambda: parser.feed(tick_in)),
-        ("px4_sim FrameParser.feed actuator_controls", lambda: parser.feed(act_frame)),
-        ("px4_sim decode_hil_sensor", lambda: px4_sim.decode_hil_sensor(sensor_payload)),
-        (
-            "px4_sim decode_hil_actuator_controls",
-            lambda: px4_sim.decode_hil_actuator_controls(act_payload),
-        ),
-    ):
-        rows[name] = {"ours_us": _best_us(fn, number, repeat)}
+    split = SimConnection("tcp:127.0.0.1:1")._split  # the autopilot's frame path, no socket
+    imu = (
+        1234567,
+        0.1,
+        0.2,
+        -9.8,
+        0.01,
+        0.02,
+        0.03,
+        0.0,
+        0.0,
+        0.0,
+        1013.0,
+        0.0,
+        0.0,
+        20.0,
+        0x3F,
+        0,
+    )
+    pm_imu = pm.highres_imu_encode(*imu)
+    w_imu = offboard_api._W_HIGHRES_IMU
+    imu_link = Link("udpout:127.0.0.1:9", source_system=1, source_component=1)
+    ref_only: dict[str, Callable[[], object] | None] = {
+        "px4_sim hil_sensor": partial(pm_sensor.pack, pm),
+        "px4_sim hil_actuator_controls": partial(pm_act.pack, pm),
+        "px4_sim FrameParser.feed sensor+state_q": partial(pm.parse_buffer, tick_in),
+        "px4_sim FrameParser.feed actuator_controls": partial(pm.parse_buffer, act_frame),
+        "autopilot SimConnection._split sensor+state_q": partial(pm.parse_buffer, tick_in),
+        "autopilot frame_flat HIGHRES_IMU": partial(pm_imu.pack, pm),
+    }
+    try:
+        for name, fn in (
+            ("px4_sim hil_sensor", sensor),
+            ("px4_sim hil_gps", gps),
+            ("px4_sim hil_state_quaternion", state_q),
+            ("px4_sim hil_actuator_controls", act),
+            ("px4_sim named_value_float", nvf),
+            ("px4_sim FrameParser.feed sensor+state_q", lambda: parser.feed(tick_in)),
+            ("px4_sim FrameParser.feed actuator_controls", lambda: parser.feed(act_frame)),
+            ("px4_sim decode_hil_sensor", lambda: px4_sim.decode_hil_sensor(sensor_payload)),
+            (
+                "px4_sim decode_hil_actuator_controls",
+                lambda: px4_sim.decode_hil_actuator_controls(act_payload),
+            ),
+            ("autopilot SimConnection._split sensor+state_q", lambda: split(tick_in)),
+            (
+                "autopilot frame_flat HIGHRES_IMU",
+                lambda: offboard_api.frame_flat(imu_link, w_imu, imu),
+            ),
+        ):
+            rows[name] = {"ours_us": _best_us(fn, number, repeat)}
+            ref_fn = ref_only.get(name)
+            if ref_fn is not None:
+                rows[name]["pymavlink_us"] = _best_us(ref_fn, number, repeat)
+    finally:
+        imu_link.close()
     return rows
 
 
