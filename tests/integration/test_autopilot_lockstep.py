@@ -25,9 +25,7 @@ from firmware_interface import frames
 from firmware_interface.link import Link
 from firmware_interface.signing import SigningConfig
 from firmware_interface.tap import read_records
-
-sys.path.insert(0, str(Path(__file__).parent))
-from test_autopilot_mavsdk import (
+from tests.helpers.autopilot_stack import (
     WAIT_S,
     angle_deg,
     free_udp_port,

@@ -9,7 +9,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from sim_process import load_tool
+
+from tests.helpers.tools import load_tool
 
 pytestmark = pytest.mark.integration
 

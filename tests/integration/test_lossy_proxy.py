@@ -17,9 +17,9 @@ from pathlib import Path
 
 import pytest
 from scipy import stats
-from sim_process import load_tool
 
 from firmware_interface.link import Link
+from tests.helpers.tools import load_tool
 
 pytestmark = pytest.mark.integration
 

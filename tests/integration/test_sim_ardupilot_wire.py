@@ -15,10 +15,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from sim_process import start_udt_sim
 
 from firmware_interface.ardupilot_json import build_servo_packet
 from firmware_interface.tap import read_records, series
+from tests.helpers.sim_process import start_udt_sim
 
 pytestmark = pytest.mark.integration
 

@@ -17,9 +17,9 @@ from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import common as mav
-from sim_process import start_udt_sim
 
 from firmware_interface import frames
+from tests.helpers.sim_process import start_udt_sim
 
 pytestmark = pytest.mark.integration
 

@@ -9,9 +9,8 @@ within 10 cm of the truth vertically and 20 cm horizontally (95th percentile), w
 
 from __future__ import annotations
 
-import importlib.util
 import os
-import sys
+from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -27,16 +26,6 @@ DZ_MAX_M = 0.10
 DXY_MAX_M = 0.20
 
 
-def _tool() -> ModuleType:
-    path = Path(__file__).resolve().parents[2] / "tools" / "estimator_accuracy.py"
-    spec = importlib.util.spec_from_file_location("estimator_accuracy", path)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def _assert_bounds(res: dict[str, Any]) -> None:
     # both clocks are the plant's sim time (PX4 lockstep, ArduPilot's JSON timestamp): what
     # the climb's fit finds is the estimator's lag, a few ms
@@ -49,20 +38,24 @@ def _assert_bounds(res: dict[str, Any]) -> None:
 
 
 @pytest.mark.skipif(not os.environ.get("PX4_SITL_BIN"), reason="PX4_SITL_BIN not set")
-def test_px4_ekf2_within_10_cm_vertically_20_cm_horizontally(tmp_path: Path) -> None:
+def test_px4_ekf2_within_10_cm_vertically_20_cm_horizontally(
+    tmp_path: Path, tool: Callable[[str], ModuleType]
+) -> None:
     # lockstep: origin at ~1 s, converged from ~11 s. When the companion's heartbeat comes (in
     # sim time) depends on how fast PX4 boots in wall time, so ARM waits for 22 s: the ground
     # regime is then at least 11 s long, and the hover (take-off ~23 s, SET_JOINT) ends ~35 s.
     s = apply_overrides(load_case(3).override({"mission.arm_not_before_s": 22.0}), duration_s=36.0)
     out = tmp_path / "px4"
     run(s, out, autopilot="px4", record=False, until="plant", wall_timeout_s=110.0)
-    res = _tool().firmware_accuracy(out)
+    res = tool("estimator_accuracy").firmware_accuracy(out)
     assert res["firmware"] == "px4"
     _assert_bounds(res)
 
 
 @pytest.mark.skipif(not os.environ.get("ARDUPILOT_SITL_BIN"), reason="ARDUPILOT_SITL_BIN not set")
-def test_ardupilot_ekf3_within_10_cm_vertically_20_cm_horizontally(tmp_path: Path) -> None:
+def test_ardupilot_ekf3_within_10_cm_vertically_20_cm_horizontally(
+    tmp_path: Path, tool: Callable[[str], ModuleType]
+) -> None:
     # paced at 2x real time: ArduPilot arms (and starts its log) at ~41 s, hovers until ~54 s
     s = apply_overrides(load_case(3), duration_s=56.0)
     out = tmp_path / "ap"
@@ -76,6 +69,6 @@ def test_ardupilot_ekf3_within_10_cm_vertically_20_cm_horizontally(tmp_path: Pat
         until="plant",
         wall_timeout_s=110.0,
     )
-    res = _tool().firmware_accuracy(out)
+    res = tool("estimator_accuracy").firmware_accuracy(out)
     assert res["firmware"] == "ardupilot"
     _assert_bounds(res)

@@ -24,7 +24,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
-from sitl_process import start_firmware
+
+from tests.helpers.sitl_process import start_firmware
 
 pytestmark = pytest.mark.system
 

@@ -24,9 +24,9 @@ import time
 from pathlib import Path
 
 import pytest
-from sitl_process import start_firmware
 
 from firmware_interface.scenario import load_case
+from tests.helpers.sitl_process import start_firmware
 from udt_sitl.sitl import ArduPilotSitl, Px4Sitl, ardupilot_sitl_params, claim_instance, sitl_binary
 
 pytestmark = pytest.mark.system

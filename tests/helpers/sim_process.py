@@ -1,19 +1,15 @@
 """Start `udt-sim` as a real process on a free port and wait for its listening line (an event,
-with a deadline): shared by the integration tests that play a peer of the plant; and the
-scripts of tools/ as modules, for the tests of the tools."""
+with a deadline): shared by the integration tests that play a peer of the plant."""
 
 from __future__ import annotations
 
-import importlib.util
 import re
 import selectors
 import subprocess
 import sys
 import time
 from pathlib import Path
-from types import ModuleType
 
-ROOT = Path(__file__).resolve().parents[2]
 LISTEN = re.compile(r"udt-sim: listening on (tcp|udp):([\d.]+):(\d+) \((px4|ardupilot)\)")
 
 
@@ -44,13 +40,3 @@ def start_udt_sim(
     proc.kill()
     out, err = proc.communicate()
     raise AssertionError(f"udt-sim did not print its listening line: {(err or out or '')[-2000:]}")
-
-
-def load_tool(name: str) -> ModuleType:
-    """A script of tools/ imported as a module (the tools are scripts, not a package)."""
-    spec = importlib.util.spec_from_file_location(name, ROOT / "tools" / f"{name}.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod
-    spec.loader.exec_module(mod)
-    return mod

@@ -8,13 +8,8 @@ speed, so the switch only counts estimates from then on; a real touch later stil
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).parent))
-from test_mission import FRICTIONLESS, ToyWorld, fly
-
 from firmware_interface.scenario import load_case
+from tests.helpers.toy_mission import FRICTIONLESS, ToyWorld, fly
 from udt_sitl.mission import Mission, Phase, Telemetry
 
 

@@ -1,0 +1,22 @@
+"""The scripts of tools/ imported as modules, for the tests of the tools (they are scripts, not
+a package)."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+from types import ModuleType
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def load_tool(name: str) -> ModuleType:
+    """``tools/<name>.py`` imported as the module ``name`` (kept in ``sys.modules``, so its
+    dataclasses and pickling find it)."""
+    spec = importlib.util.spec_from_file_location(name, ROOT / "tools" / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
