@@ -7,7 +7,7 @@ controllers, mixer, HIL_ACTUATOR_CONTROLS packing and the offboard telemetry str
 real loopback UDP links, as the full-lockstep stack runs them (``Autopilot._process`` of each
 plant packet: HIL_SENSOR first, the ARM_JOINT relay): the truth at the rate the
 autopilot asks the plant for (``sim_side.HIL_STATE_INTERVAL_US``), the onboard link with the
-streams the companion asks for (``udt_sitl.offboard``: ATTITUDE_QUATERNION, LOCAL_POSITION_NED,
+streams the companion asks for (``udt_sitl.companion.offboard``: ATTITUDE_QUATERNION, LOCAL_POSITION_NED,
 ACTUATOR_OUTPUT_STATUS, HIGHRES_IMU at its control rate, ATTITUDE, GLOBAL_POSITION_INT,
 ATTITUDE_TARGET, ODOMETRY off) and a GCS link at PX4's lighter rates, as the launcher attaches
 one, and the autopilot's record file written (unless --no-record). Reports CPU microseconds
@@ -46,7 +46,7 @@ from firmware_interface.link import Link
 from firmware_interface.px4_sim import FrameParser, MavlinkPacker
 from firmware_interface.scenario import load_case
 
-_UNUSED_STREAMS = (30, 33, 83, 331)  # udt_sitl.offboard.UNUSED_STREAMS: switched off
+_UNUSED_STREAMS = (30, 33, 83, 331)  # udt_sitl.companion.offboard.UNUSED_STREAMS: switched off
 _COMPANION_STREAMS = (
     M_ATTITUDE_QUATERNION,
     M_LOCAL_POSITION_NED,
@@ -110,7 +110,7 @@ def bench(ticks: list[list[bytes]], profile: bool, record_to: str | None = None)
     gcs = ap.attach(
         Link(f"udpout:127.0.0.1:{gcs_sink.local_address[1]}", name="gcs"), "gcs", gcs=True
     )
-    # The companion's stream requests (udt_sitl.offboard._request_streams) at sim time 0.
+    # The companion's stream requests (udt_sitl.companion.offboard._request_streams) at sim time 0.
     iv = round(1e6 / sc.companion.control_rate_hz)
     for m in _UNUSED_STREAMS:
         srv.streams.set_interval(m, -1, 0)

@@ -15,7 +15,7 @@ observers, the mission step, the MAVLink encoding of the step's messages and (un
 without a peer makes no syscall). Reported (the fastest of ``--repeat`` runs): CPU and wall
 microseconds per control step (parse + dispatch + step + encode + records), the CPU per step of
 the second half alone (both Kalman filters on their converged gain by then), and the time to
-import ``udt_sitl.offboard``.
+import ``udt_sitl.companion.offboard``.
 """
 
 from __future__ import annotations
@@ -42,8 +42,8 @@ from firmware_interface.dialects.px4 import PX4_MODES
 from firmware_interface.link import Link
 from firmware_interface.scenario import load_case
 from firmware_interface.tap import Tap
-from udt_sitl.mission import plan_mission
-from udt_sitl.offboard import OffboardNode
+from udt_sitl.companion.mission import plan_mission
+from udt_sitl.companion.offboard import OffboardNode
 
 _ARMED_CUSTOM = 128 | 1  # MAV_MODE_FLAG_SAFETY_ARMED | MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 
@@ -129,7 +129,7 @@ def bench(case: int, steps: int, record: bool, profile: bool = False) -> dict[st
 
 def import_time_s() -> float:
     """Wall time of a fresh interpreter importing the companion (its start-up before main)."""
-    code = "import time; t = time.perf_counter(); import udt_sitl.offboard; "
+    code = "import time; t = time.perf_counter(); import udt_sitl.companion.offboard; "
     code += "print(time.perf_counter() - t)"
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True
@@ -161,7 +161,7 @@ def main() -> int:
             f"({r['us_per_step']:.0f} us wall) per control step over "
             f"{r['steps']} steps (records {'on' if r['record'] else 'off'}, ended in "
             f"{r['phase']}); second half (converged Kalman gains) "
-            f"{r['cpu_us_per_step_late']:.0f} us; import udt_sitl.offboard "
+            f"{r['cpu_us_per_step_late']:.0f} us; import udt_sitl.companion.offboard "
             f"{r['import_s'] * 1e3:.0f} ms"
         )
     return 0

@@ -6,7 +6,7 @@
 
 For each autopilot and each speed in turn (ascending), every case runs paced on the wall clock
 (`udt-sitl run --realtime --speed X`: PX4_SIM_SPEED_FACTOR for PX4, `--speedup` for
-ArduPilot; the companion on the autopilot's clock) and is held to udt_sitl.summary.BOUNDS. A
+ArduPilot; the companion on the autopilot's clock) and is held to udt_sitl.harness.summary.BOUNDS. A
 speed counts when every case meets them; the highest such speed below the first failing one is
 reported, with the rate the machine reached (the slowest case's rtf_running). The search stops
 where a case ran under 80 % of the speed asked: beyond it the machine gives no more. PX4 also runs once in full lockstep (unpaced), the way the launcher runs it without
@@ -25,8 +25,8 @@ import sys
 from pathlib import Path
 
 from firmware_interface.scenario import load_case
-from udt_sitl.launcher import apply_overrides, run
-from udt_sitl.summary import bound_failures
+from udt_sitl.harness.launcher import apply_overrides, run
+from udt_sitl.harness.summary import bound_failures
 
 ENV = {"px4": "PX4_SITL_BIN", "ardupilot": "ARDUPILOT_SITL_BIN"}
 #: sim time a run may take (boot, ArduPilot's ~40 s GPS / EKF3 start-up, the mission)

@@ -98,7 +98,7 @@ def bench_ground(case: int, ticks: int) -> dict[str, Any]:
 
 def bench_contact(case: int, ticks: int) -> dict[str, Any]:
     from sim.testing import HoldController, contact_pose
-    from udt_sitl import model
+    from udt_sitl.companion import model
 
     s, plant, enc = _plant(case)
     beta = s.surface.beta_rad

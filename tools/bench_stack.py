@@ -63,7 +63,7 @@ def stack(
 ) -> dict[str, Any]:
     import psutil
 
-    from udt_sitl.launcher import Stack, apply_overrides, run
+    from udt_sitl.harness.launcher import Stack, apply_overrides, run
 
     s = apply_overrides(load_case(case), duration_s=duration)
     cpu: dict[str, float] = {}

@@ -98,8 +98,8 @@ def parsed_types() -> dict[str, list[str]]:
     from firmware_interface.dialects import Px4Dialect
     from firmware_interface.link import Link
     from firmware_interface.scenario import load_case
-    from udt_sitl.mission import plan_mission
-    from udt_sitl.offboard import OffboardNode
+    from udt_sitl.companion.mission import plan_mission
+    from udt_sitl.companion.offboard import OffboardNode
 
     s = load_case(3)
     with Link("udpin:127.0.0.1:0") as link:
@@ -299,7 +299,7 @@ def _last(records: list[dict], path: str) -> int:
 def fuzz_stack(frames: int, seed: int, case: int, out: Path) -> dict[str, Any]:
     from firmware_interface.scenario import load_case
     from firmware_interface.tap import read_records
-    from udt_sitl.launcher import Stack, run
+    from udt_sitl.harness.launcher import Stack, run
 
     types = parsed_types()
     # a hold long enough for the frames to go in during the mission: 500 frames per sim

@@ -23,10 +23,10 @@ from typing import Any
 import numpy as np
 
 from firmware_interface.scenario import ScenarioError, load_case
-from udt_sitl.launcher import apply_overrides, run
-from udt_sitl.mission import MissionPlanError, plan_mission
-from udt_sitl.model import ModelError
-from udt_sitl.summary import desired_pose, json_safe
+from udt_sitl.companion.mission import MissionPlanError, plan_mission
+from udt_sitl.companion.model import ModelError
+from udt_sitl.harness.launcher import apply_overrides, run
+from udt_sitl.harness.summary import desired_pose, json_safe
 
 
 def draw(rng: np.random.Generator) -> dict[str, Any]:

@@ -7,7 +7,7 @@
 Each case is one `udt-sitl run` (full lockstep with the simulated autopilot and with PX4;
 ArduPilot paced at --speed, it needs the wall clock); the table compares the true
 steady-state contact force and thrust with the model (Table I) and lists settle time, slide
-and observer error, and whether the run met its autopilot's bounds (udt_sitl.summary.BOUNDS).
+and observer error, and whether the run met its autopilot's bounds (udt_sitl.harness.summary.BOUNDS).
 Real firmware needs PX4_SITL_BIN / ARDUPILOT_SITL_BIN (README).
 """
 
@@ -19,8 +19,8 @@ import sys
 from pathlib import Path
 
 from firmware_interface.scenario import load_case
-from udt_sitl.launcher import apply_overrides, run
-from udt_sitl.summary import bound_failures
+from udt_sitl.harness.launcher import apply_overrides, run
+from udt_sitl.harness.summary import bound_failures
 
 COLUMNS = (
     ("autopilot", "autopilot", "{}"),

@@ -1,4 +1,4 @@
-"""A toy plant for whole missions (udt_sitl.mission) without the plant, the autopilot or the
+"""A toy plant for whole missions (udt_sitl.companion.mission) without the plant, the autopilot or the
 observer, shared by the mission tests.
 
 The toy plant is a point mass m_t with the commanded attitude (first-order lag) and thrust, a
@@ -14,8 +14,8 @@ import numpy as np
 
 from firmware_interface.frames import quat_ned_frd_to_w_b, quat_to_rot
 from firmware_interface.scenario import Scenario
-from udt_sitl.mission import Mission, Phase, Request, Telemetry, plan_mission
-from udt_sitl.observer import rot_x
+from udt_sitl.companion.mission import Mission, Phase, Request, Telemetry, plan_mission
+from udt_sitl.companion.observer import rot_x
 
 E3 = np.array([0.0, 0.0, 1.0])
 

@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 
 from firmware_interface.scenario import load_case
-from udt_sitl.launcher import apply_overrides, run
-from udt_sitl.summary import bound_failures, position_failures
+from udt_sitl.harness.launcher import apply_overrides, run
+from udt_sitl.harness.summary import bound_failures, position_failures
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 

@@ -101,7 +101,11 @@ def run_stack(tmp: Path, scenario_text: str, timeout_s: float = 240.0) -> dict[s
         procs.append(plant)
         port = int(plant.wait_line(LISTEN, 120).group(2))
         oport = _free_udp_port()
-        comp_argv = [*_entry("udt_sitl.offboard"), "--connect", f"udpin:127.0.0.1:{oport}"]
+        comp_argv = [
+            *_entry("udt_sitl.companion.offboard"),
+            "--connect",
+            f"udpin:127.0.0.1:{oport}",
+        ]
         comp_argv += ["--autopilot", "px4", "--scenario", str(scen)]
         comp_argv += [
             "--record-to",

@@ -33,7 +33,7 @@ from firmware_interface.frames import (
 from firmware_interface.link import Link
 from firmware_interface.scenario import load_case
 from firmware_interface.tap import read_records
-from udt_sitl.observer import rot_x
+from udt_sitl.companion.observer import rot_x
 
 pytestmark = pytest.mark.integration
 
@@ -217,7 +217,13 @@ def test_node_flies_toy_mission_in_lockstep(tmp_path: Path, flavour: str) -> Non
     )
     port = free_udp_port()
     rec, summ = tmp_path / "companion.jsonl", tmp_path / "companion.json"
-    argv = [sys.executable, "-m", "udt_sitl.offboard", "--connect", f"udpin:127.0.0.1:{port}"]
+    argv = [
+        sys.executable,
+        "-m",
+        "udt_sitl.companion.offboard",
+        "--connect",
+        f"udpin:127.0.0.1:{port}",
+    ]
     argv += [
         "--autopilot",
         flavour,
@@ -275,7 +281,7 @@ def test_refused_pose_exits_2(tmp_path: Path) -> None:
         [
             sys.executable,
             "-m",
-            "udt_sitl.offboard",
+            "udt_sitl.companion.offboard",
             "--connect",
             "udpin:127.0.0.1:0",
             "--scenario",

@@ -1,6 +1,6 @@
 """Whole runs: plant + simulated autopilot + companion as three processes on loopback (issue 6).
 
-Each run is a full-lockstep `udt-sitl run` (udt_sitl.launcher.run). The bounds are the issue's
+Each run is a full-lockstep `udt-sitl run` (udt_sitl.harness.launcher.run). The bounds are the issue's
 acceptance bounds: steady-state contact force within 2 % of f_E^d, thrust within 3 % of T_sum^d,
 settle within 3 s, no lost contact, no slide over 2 cm.
 """
@@ -17,8 +17,8 @@ from typing import Any
 import pytest
 
 from firmware_interface.scenario import load_case
-from udt_sitl.launcher import apply_overrides, run
-from udt_sitl.summary import json_safe
+from udt_sitl.harness.launcher import apply_overrides, run
+from udt_sitl.harness.summary import json_safe
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -144,7 +144,7 @@ def test_infeasible_pose_refused_before_flight(tmp_path: Path) -> None:
         [
             sys.executable,
             "-m",
-            "udt_sitl.cli",
+            "udt_sitl.harness.cli",
             "run",
             "--case",
             "3",
@@ -170,7 +170,7 @@ def test_pose_beyond_the_arm_refused_before_flight(tmp_path: Path) -> None:
     # -40 deg cannot hold the pose: refused with the plan's message, nothing started.
     scen = tmp_path / "short_arm.toml"
     scen.write_text('base = "case3"\n[arm]\nalpha_min_deg = -40.0\n')
-    argv = [sys.executable, "-m", "udt_sitl.cli", "run", "--scenario", str(scen)]
+    argv = [sys.executable, "-m", "udt_sitl.harness.cli", "run", "--scenario", str(scen)]
     argv += ["--out", str(tmp_path / "x")]
     p = subprocess.run(
         argv,
@@ -189,7 +189,7 @@ def test_cli_json_summary_keys(tmp_path: Path) -> None:
         [
             sys.executable,
             "-m",
-            "udt_sitl.cli",
+            "udt_sitl.harness.cli",
             "run",
             "--case",
             "5",
@@ -246,7 +246,7 @@ def test_a_ground_station_on_the_gcs_port_sees_the_vehicle_go_offboard(tmp_path:
 
     from pymavlink import mavutil
 
-    from udt_sitl.launcher import free_port
+    from udt_sitl.harness.launcher import free_port
 
     port = free_port(_socket.SOCK_DGRAM)
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)

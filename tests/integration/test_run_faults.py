@@ -22,7 +22,7 @@ import pytest
 
 from firmware_interface.scenario import load_case
 from firmware_interface.tap import read_records, series
-from udt_sitl.launcher import Stack, Tail, apply_overrides, free_port, run
+from udt_sitl.harness.launcher import Stack, Tail, apply_overrides, free_port, run
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -244,7 +244,7 @@ def test_ctrl_c_stops_the_run_and_leaves_a_readable_recording(tmp_path: Path) ->
     import psutil
 
     out = tmp_path / "int"
-    cmd = [sys.executable, "-m", "udt_sitl.cli", "run", "--case", "3", "--out", str(out)]
+    cmd = [sys.executable, "-m", "udt_sitl.harness.cli", "run", "--case", "3", "--out", str(out)]
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         # wait on the event (the plant's records past 3 s of sim time), bounded in wall time

@@ -18,7 +18,7 @@ from typing import Any
 import pytest
 
 from firmware_interface.scenario import load_case
-from udt_sitl.launcher import apply_overrides, run
+from udt_sitl.harness.launcher import apply_overrides, run
 
 pytestmark = pytest.mark.system
 

@@ -22,8 +22,8 @@ import pytest
 
 from firmware_interface.autopilot import params as prm
 from firmware_interface.scenario import load_case
-from udt_sitl import sitl
-from udt_sitl.launcher import Stack, apply_overrides, free_port, run
+from udt_sitl.harness import sitl
+from udt_sitl.harness.launcher import Stack, apply_overrides, free_port, run
 
 MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
 pytestmark = pytest.mark.skipif(not MAVPROXY.exists(), reason="MAVProxy not installed (dev extra)")

@@ -8,7 +8,7 @@ airframe 10016) flying udt-sim: it is the reference the simulated autopilot is h
 accepted on the first try, OFFBOARD and HOLD in custom_mode, arming, the attitude setpoint
 flown, landing and auto-disarm).
 
-PX4 is started through ``udt_sitl.sitl.Px4Sitl`` (its own bin folder with the ``px4-NAME``
+PX4 is started through ``udt_sitl.harness.sitl.Px4Sitl`` (its own bin folder with the ``px4-NAME``
 links, ``px4-rc.params``, a working folder in the test's tmp folder) on an instance taken with
 ``claim_instance``, so this runs side by side with other runs.
 """
@@ -39,7 +39,7 @@ from mavsdk.plugins.offboard import Attitude, Offboard  # noqa: E402
 from mavsdk.plugins.offboard.offboard import OffboardError  # noqa: E402
 from mavsdk.plugins.telemetry import FlightMode, Telemetry  # noqa: E402
 
-from udt_sitl.sitl import Px4Sitl, claim_instance, sitl_binary  # noqa: E402
+from udt_sitl.harness.sitl import Px4Sitl, claim_instance, sitl_binary  # noqa: E402
 
 # Real PX4 boots and gets its EKF ready in 15-20 s on an idle machine; a loaded 2-CPU one
 # running other tests takes longer. Each wait is on its event; this only bounds it.

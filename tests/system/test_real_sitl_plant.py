@@ -6,7 +6,7 @@ What they show: the real autopilot drives the plant in lockstep (the plant's sta
 advance in sim time, which only happens past free-run when answers come) and the plant exits 0
 at its duration.
 
-The firmware is started through ``udt_sitl.sitl`` (``Px4Sitl`` / ``ArduPilotSitl``: the
+The firmware is started through ``udt_sitl.harness.sitl`` (``Px4Sitl`` / ``ArduPilotSitl``: the
 working folder, PX4's ``px4-NAME`` links and ``px4-rc.params``, ArduPilot's defaults file) on
 an instance taken with ``claim_instance``, so these run side by side with other runs; the plant
 listens on that instance's port.
@@ -27,7 +27,13 @@ import pytest
 
 from firmware_interface.scenario import load_case
 from tests.helpers.sitl_process import start_firmware
-from udt_sitl.sitl import ArduPilotSitl, Px4Sitl, ardupilot_sitl_params, claim_instance, sitl_binary
+from udt_sitl.harness.sitl import (
+    ArduPilotSitl,
+    Px4Sitl,
+    ardupilot_sitl_params,
+    claim_instance,
+    sitl_binary,
+)
 
 pytestmark = pytest.mark.system
 

@@ -3,7 +3,7 @@
 Skipped unless ``PX4_SITL_BIN`` (the ``px4`` binary of a ``px4_sitl_default`` build) or
 ``ARDUPILOT_SITL_BIN`` (an ``arducopter`` SITL binary) is set; CI sets both when the shared
 builds are there. Each of the paper's six cases, and two other poses, must end DONE within the real-firmware bounds
-(udt_sitl.summary.BOUNDS: force and thrust within 3 % of the model's, settle within 5 s, no
+(udt_sitl.harness.summary.BOUNDS: force and thrust within 3 % of the model's, settle within 5 s, no
 lost contact, slide under 2 cm), with the SITL parameters the launcher set read back by the
 companion before it armed, and the firmware's own log kept in the run folder.
 
@@ -21,9 +21,9 @@ from typing import Any
 import pytest
 
 from firmware_interface.scenario import Scenario, load_case
-from udt_sitl import sitl
-from udt_sitl.launcher import apply_overrides, run
-from udt_sitl.summary import bound_failures, position_failures
+from udt_sitl.harness import sitl
+from udt_sitl.harness.launcher import apply_overrides, run
+from udt_sitl.harness.summary import bound_failures, position_failures
 
 #: the scenario keys of a lab run: a 50 Hz mocap stream, and the estimator on it
 MOCAP = {"sensors.mocap_rate_hz": 50.0, "sensors.position_source": "mocap"}
@@ -158,7 +158,7 @@ def test_ardupilot_signs_and_refuses_a_strangers_unsigned_disarm(
 
     from pymavlink.dialects.v20 import common as mav
 
-    from udt_sitl.launcher import Stack
+    from udt_sitl.harness.launcher import Stack
 
     seen: dict[str, Any] = {"signed": 0, "frames": 0}
     stop = threading.Event()

@@ -12,7 +12,7 @@ import pytest
 from firmware_interface.scenario import Scenario, load_case
 from sim.plant import Plant
 from sim.testing import HoldController, contact_pose
-from udt_sitl import model
+from udt_sitl.companion import model
 
 
 def _scenario(beta_deg: float, mu: float, internal_substeps: bool = True) -> Scenario:

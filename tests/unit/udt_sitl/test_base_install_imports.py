@@ -30,12 +30,12 @@ BLOCKER = textwrap.dedent(
 )
 
 COMPANION_MODULES = (
-    "udt_sitl.offboard",
-    "udt_sitl.observer",
-    "udt_sitl.controller",
-    "udt_sitl.mission",
-    "udt_sitl.thrust",
-    "udt_sitl.model",
+    "udt_sitl.companion.offboard",
+    "udt_sitl.companion.observer",
+    "udt_sitl.companion.controller",
+    "udt_sitl.companion.mission",
+    "udt_sitl.companion.thrust",
+    "udt_sitl.companion.model",
 )
 
 
@@ -71,7 +71,7 @@ def test_udt_offboard_help_without_extras() -> None:
     r = _run(
         """
         import sys
-        from udt_sitl.offboard import main
+        from udt_sitl.companion.offboard import main
         try:
             main(["--help"])
         except SystemExit as exc:
@@ -90,7 +90,7 @@ def test_udt_offboard_refusal_without_extras(tmp_path) -> None:
     r = _run(
         f"""
         import sys
-        from udt_sitl.offboard import main
+        from udt_sitl.companion.offboard import main
         sys.exit(main(["--connect", "udpin:127.0.0.1:0", "--scenario", {str(scen)!r}]))
         """
     )

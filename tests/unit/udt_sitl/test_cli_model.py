@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from udt_sitl.cli import main
+from udt_sitl.harness.cli import main
 
 TABLE_I = {
     1: (1.5370, 8.8177),
@@ -66,7 +66,7 @@ def test_forward_with_roll(capsys: pytest.CaptureFixture[str]) -> None:
 )
 def test_infeasible_exits_2_with_one_line(args: list[str], words: str) -> None:
     p = subprocess.run(
-        [sys.executable, "-m", "udt_sitl.cli", "model", *args],
+        [sys.executable, "-m", "udt_sitl.harness.cli", "model", *args],
         capture_output=True,
         text=True,
         check=False,

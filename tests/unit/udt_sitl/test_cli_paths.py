@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from udt_sitl.cli import main
-from udt_sitl.launcher import RUN_LOCK
+from udt_sitl.harness.cli import main
+from udt_sitl.harness.launcher import RUN_LOCK
 
 
 def _refused(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:

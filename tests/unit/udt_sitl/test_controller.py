@@ -9,8 +9,8 @@ import pytest
 from numpy.testing import assert_allclose
 
 from firmware_interface.frames import quat_ned_frd_to_w_b, quat_to_rot, rot_to_euler
-from udt_sitl import model
-from udt_sitl.controller import (
+from udt_sitl.companion import model
+from udt_sitl.companion.controller import (
     ForcePidState,
     ZIntegrator,
     attitude_setpoint,
@@ -24,7 +24,7 @@ from udt_sitl.controller import (
     tilt_factor,
     tilt_from_position,
 )
-from udt_sitl.observer import rot_x
+from udt_sitl.companion.observer import rot_x
 
 G = 9.80665
 M_B, M_T = 0.68, 0.76
@@ -203,7 +203,7 @@ def test_attitude_setpoint_floats_are_the_frames_form_bit_for_bit() -> None:
     import numpy as np
 
     from firmware_interface.frames import euler_to_rot, quat_w_b_to_ned_frd, rot_to_quat
-    from udt_sitl.controller import attitude_setpoint_floats
+    from udt_sitl.companion.controller import attitude_setpoint_floats
 
     rng = np.random.default_rng(3)
     for k in range(3000):

@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 
-from udt_sitl.launcher import LaunchError, _wait_at_idle_priority
+from udt_sitl.harness.launcher import LaunchError, _wait_at_idle_priority
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux-only")
 

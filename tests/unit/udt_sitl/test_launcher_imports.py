@@ -19,9 +19,9 @@ def test_pose_checks_and_summary_do_not_import_filterpy() -> None:
         """
         import sys
         from firmware_interface.scenario import load_case
-        from udt_sitl.launcher import apply_overrides, desired_pose
-        from udt_sitl.mission import plan_mission
-        from udt_sitl.summary import summarize
+        from udt_sitl.harness.launcher import apply_overrides, desired_pose
+        from udt_sitl.companion.mission import plan_mission
+        from udt_sitl.harness.summary import summarize
 
         s = apply_overrides(load_case(3), beta_deg=45.0, roll_deg=10.0)
         desired_pose(s)
@@ -37,6 +37,6 @@ def test_pose_checks_and_summary_do_not_import_filterpy() -> None:
 
 def test_the_companion_still_imports_filterpy() -> None:
     # Not vacuous: the observer is where filterpy comes in, so the check above can fail.
-    code = "import sys, udt_sitl.observer; assert 'filterpy.kalman' in sys.modules"
+    code = "import sys, udt_sitl.companion.observer; assert 'filterpy.kalman' in sys.modules"
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from udt_sitl.launcher import Tail
+from udt_sitl.harness.launcher import Tail
 
 
 def test_complete_lines_in_order_and_the_partial_one_kept(tmp_path: Path) -> None:

@@ -15,9 +15,9 @@ import pytest
 
 from firmware_interface.scenario import ScenarioError, load_case
 from tests.helpers.toy_mission import E3, FRICTIONLESS, ToyWorld, fly
-from udt_sitl import model
-from udt_sitl.mission import Mission, MissionPlanError, Phase, Telemetry, plan_mission
-from udt_sitl.observer import rot_x
+from udt_sitl.companion import model
+from udt_sitl.companion.mission import Mission, MissionPlanError, Phase, Telemetry, plan_mission
+from udt_sitl.companion.observer import rot_x
 
 
 def phases(log) -> list[str]:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from firmware_interface.scenario import load_case
 from tests.helpers.toy_mission import FRICTIONLESS, ToyWorld, fly
-from udt_sitl.mission import Mission, Phase, Telemetry
+from udt_sitl.companion.mission import Mission, Phase, Telemetry
 
 
 def test_a_transient_at_the_start_of_the_approach_is_not_the_touch() -> None:

@@ -19,9 +19,9 @@ import pytest
 from firmware_interface.dialects import ArduPilotDialect, Px4Dialect
 from firmware_interface.link import Link, mavlink2
 from firmware_interface.scenario import ScenarioError, load_case
-from udt_sitl import sitl
-from udt_sitl.mission import plan_mission
-from udt_sitl.offboard import OffboardNode
+from udt_sitl.companion.mission import plan_mission
+from udt_sitl.companion.offboard import OffboardNode
+from udt_sitl.harness import sitl
 
 MOCAP = {"sensors.mocap_rate_hz": 50.0, "sensors.position_source": "mocap"}
 
@@ -172,7 +172,7 @@ def test_the_companion_drops_a_forward_jump_of_the_imu_clock_unless_it_persists(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     # (here beside the other stream checks of the node: its time-stamp guard on HIGHRES_IMU)
-    from udt_sitl import offboard
+    from udt_sitl.companion import offboard
 
     node, stepped = _stepping_node(monkeypatch)
 

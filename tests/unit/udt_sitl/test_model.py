@@ -1,4 +1,4 @@
-"""udt_sitl.model against the paper's Table I and its own equilibrium equations (PHYSICS.md)."""
+"""udt_sitl.companion.model against the paper's Table I and its own equilibrium equations (PHYSICS.md)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from udt_sitl import model
+from udt_sitl.companion import model
 
 G = 9.80665
 G_T = 0.76 * G  # PHYSICS.md: m_t = 0.76 kg reproduces every row of Table I

@@ -16,8 +16,8 @@ from numpy.testing import assert_allclose
 
 from firmware_interface.frames import quat_w_b_to_ned_frd, rot_to_quat
 from firmware_interface.scenario import load_case
-from udt_sitl import model
-from udt_sitl.observer import (
+from udt_sitl.companion import model
+from udt_sitl.companion.observer import (
     HybridWrenchObserver,
     KalmanWrenchObserver,
     ObserverDivergedError,
@@ -373,7 +373,7 @@ def test_float_forms_are_the_reference_forms_bit_for_bit() -> None:
     # numpy's BLAS products (bias, E frame) the order of the sum belongs to the CPU's BLAS
     # kernel: there they agree to rounding (_rounding_equal). A run on one machine is
     # deterministic either way (its summary is compared run against run).
-    from udt_sitl.observer import _Inputs, body_inputs_from_wire, hybrid_init, hybrid_step
+    from udt_sitl.companion.observer import _Inputs, body_inputs_from_wire, hybrid_init, hybrid_step
 
     rng = np.random.default_rng(23)
     J = np.asarray(SC.vehicle.inertia_kgm2, dtype=float)
@@ -453,7 +453,7 @@ def test_float_forms_are_the_reference_forms_bit_for_bit() -> None:
 def test_steady_gain_float_step_is_the_array_step_bit_for_bit() -> None:
     # _SteadyGain.step_floats (the hot path) against _SteadyGain.step (numpy's products) on
     # converged filters of both kinds: the very same bits, and the fast form really engages.
-    from udt_sitl.observer import _SteadyGain
+    from udt_sitl.companion.observer import _SteadyGain
 
     rng = np.random.default_rng(31)
     obs = KalmanWrenchObserver(SC, steady_state_gain=False)
@@ -483,7 +483,7 @@ def test_steady_gain_float_step_is_the_array_step_bit_for_bit() -> None:
 def test_sample_path_is_the_update_path_bit_for_bit() -> None:
     # The node's path (sample_from_wire + update_sample, one conversion for both observers)
     # gives the bits of update() with the wire arrays, both observers, through calibration.
-    from udt_sitl.observer import sample_from_wire
+    from udt_sitl.companion.observer import sample_from_wire
 
     rng = np.random.default_rng(37)
     pairs = [

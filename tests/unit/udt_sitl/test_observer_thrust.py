@@ -1,4 +1,4 @@
-"""The companion's rotor model (udt_sitl.thrust): command -> lagged speed -> thrust, torques."""
+"""The companion's rotor model (udt_sitl.companion.thrust): command -> lagged speed -> thrust, torques."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 from numpy.testing import assert_allclose
 
 from firmware_interface.scenario import load_case
-from udt_sitl.thrust import (
+from udt_sitl.companion.thrust import (
     RotorModel,
     motor_cmds_from_outputs,
     normalized_thrust,

@@ -16,9 +16,9 @@ from firmware_interface.link import Link
 from firmware_interface.scenario import load_case
 from firmware_interface.signing import SigningConfig
 from firmware_interface.tap import Tap
-from udt_sitl.mission import Setpoint, plan_mission
-from udt_sitl.observer import WrenchEstimate
-from udt_sitl.offboard import OffboardNode
+from udt_sitl.companion.mission import Setpoint, plan_mission
+from udt_sitl.companion.observer import WrenchEstimate
+from udt_sitl.companion.offboard import OffboardNode
 
 SC = load_case(3)
 

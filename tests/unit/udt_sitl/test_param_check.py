@@ -1,4 +1,4 @@
-"""The companion's read-back of the firmware parameters a run needs (udt_sitl.offboard.ParamCheck,
+"""The companion's read-back of the firmware parameters a run needs (udt_sitl.companion.offboard.ParamCheck,
 issue 12 item 2): asked by name, again each second until answered; a differing value or none
 within the timeout is the abort line before flight, naming the parameter."""
 
@@ -7,7 +7,7 @@ from __future__ import annotations
 import struct
 
 from firmware_interface.dialects import get_dialect
-from udt_sitl.offboard import PARAM_RETRY_US, PARAM_TIMEOUT_US, ParamCheck
+from udt_sitl.companion.offboard import PARAM_RETRY_US, PARAM_TIMEOUT_US, ParamCheck
 
 
 def test_asks_for_every_pending_name_once_a_second() -> None:

@@ -13,7 +13,7 @@ import pytest
 
 from firmware_interface.scenario import load_case
 from firmware_interface.tap import Tap, read_records
-from udt_sitl.summary import desired_pose, summarize
+from udt_sitl.harness.summary import desired_pose, summarize
 
 rr_chunk = pytest.importorskip("rerun.chunk")
 
@@ -95,7 +95,7 @@ def test_summary_flags_lost_contact_and_failure(tmp_path: Path) -> None:
 
 
 def test_recording_read_back(tmp_path: Path) -> None:
-    from udt_sitl.recorder import Recorder
+    from udt_sitl.harness.recorder import Recorder
 
     _, recs = synthetic_run(tmp_path)
     rrd = tmp_path / "recording.rrd"
@@ -168,7 +168,7 @@ def test_recording_read_back(tmp_path: Path) -> None:
 
 def test_launcher_refuses_timeouts_in_the_wrong_order(tmp_path: Path) -> None:
     from firmware_interface.scenario import ScenarioError
-    from udt_sitl.launcher import run
+    from udt_sitl.harness.launcher import run
 
     s = load_case(3).override({"autopilot.companion_timeout_s": 4.0, "run.lockstep_timeout_s": 3.0})
     with pytest.raises(ScenarioError, match=r"must be below run\.lockstep_timeout_s"):
@@ -177,7 +177,7 @@ def test_launcher_refuses_timeouts_in_the_wrong_order(tmp_path: Path) -> None:
 
 
 def test_bound_failures_name_each_missed_bound() -> None:
-    from udt_sitl.summary import bound_failures
+    from udt_sitl.harness.summary import bound_failures
 
     ok = {
         "mission_ok": True,

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from firmware_interface.scenario import load_case
 from firmware_interface.signing import load_key
-from udt_sitl import launcher
+from udt_sitl.harness import launcher
 
 
 def test_the_run_key_is_the_sha256_of_a_passphrase_a_ground_station_can_be_given(

@@ -18,13 +18,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import udt_sitl.launcher as launcher
+import udt_sitl.harness.launcher as launcher
 from firmware_interface.dialects import get_dialect
 from firmware_interface.link import Link
 from firmware_interface.scenario import load_case
 from firmware_interface.tap import Tap
-from udt_sitl.mission import plan_mission
-from udt_sitl.offboard import OffboardNode, build_parser
+from udt_sitl.companion.mission import plan_mission
+from udt_sitl.companion.offboard import OffboardNode, build_parser
 
 SC = load_case(3)
 

@@ -1,4 +1,4 @@
-"""Preparing real SITL firmware (udt_sitl.sitl): the start-up facts of shared/firmware/README.md
+"""Preparing real SITL firmware (udt_sitl.harness.sitl): the start-up facts of shared/firmware/README.md
 and PX4's px4-rc.mavlink / ArduPilot's -I port rules, checked without running a firmware."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from udt_sitl.sitl import (
+from udt_sitl.harness.sitl import (
     ArduPilotSitl,
     Px4Sitl,
     SitlError,

@@ -24,7 +24,7 @@ import pytest
 
 from firmware_interface.ardupilot_json import pwm_to_motor
 from firmware_interface.scenario import load_case
-from udt_sitl.sitl import PX4_SITL_PARAMS, ardupilot_sitl_params
+from udt_sitl.harness.sitl import PX4_SITL_PARAMS, ardupilot_sitl_params
 
 SC = load_case(3)
 U = np.linspace(0.0, 1.0, 201)

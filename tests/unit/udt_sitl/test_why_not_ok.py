@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from firmware_interface.scenario import load_case
-from udt_sitl import launcher
+from udt_sitl.harness import launcher
 
 
 def test_a_failed_run_names_the_abort_and_each_program_that_stopped(tmp_path: Path) -> None:

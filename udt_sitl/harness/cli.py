@@ -18,8 +18,8 @@ import sys
 from collections.abc import Sequence
 
 from firmware_interface.scenario import ScenarioError, load_case
-from udt_sitl import model
-from udt_sitl.paper_table import print_table, table_rows
+from udt_sitl.companion import model
+from udt_sitl.harness.paper_table import print_table, table_rows
 
 
 def cmd_model(args: argparse.Namespace) -> int:
@@ -64,7 +64,7 @@ def cmd_model(args: argparse.Namespace) -> int:
 
 
 def cmd_profiles(args: argparse.Namespace) -> int:
-    from udt_sitl.profiles import draw_profiles
+    from udt_sitl.harness.profiles import draw_profiles
 
     s = load_case(3)
     draw_profiles(args.out, s.mass_total_kg * s.world.gravity_m_s2, s.vehicle.thrust_max_n)
@@ -73,13 +73,13 @@ def cmd_profiles(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from udt_sitl.launcher import run_from_args
+    from udt_sitl.harness.launcher import run_from_args
 
     return run_from_args(args)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from udt_sitl.launcher import demo
+    from udt_sitl.harness.launcher import demo
 
     return demo(args.out)
 
@@ -109,7 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--out", required=True, help="output PNG file")
     pr.set_defaults(func=cmd_profiles)
 
-    from udt_sitl.launcher import add_run_arguments
+    from udt_sitl.harness.launcher import add_run_arguments
 
     r = sub.add_parser("run", help="plant + autopilot + companion on loopback for one scenario")
     add_run_arguments(r)
@@ -122,8 +122,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from udt_sitl.launcher import LaunchError
-    from udt_sitl.mission import MissionPlanError
+    from udt_sitl.companion.mission import MissionPlanError
+    from udt_sitl.harness.launcher import LaunchError
 
     args = build_parser().parse_args(argv)
     try:

@@ -10,10 +10,10 @@ reported with its sim time and the reason through ``on_transition``.
 
 The mission is pure logic: ``Mission.step(Telemetry)`` returns the attitude + thrust setpoint
 and the discrete requests of this control step (mode, arm, disarm, joint, calibration); the node
-(``udt_sitl.offboard``) turns them into MAVLink through the autopilot's dialect. It never reads
+(``udt_sitl.companion.offboard``) turns them into MAVLink through the autopilot's dialect. It never reads
 the wall clock: every duration is measured on the autopilot's time stamps.
 
-Control per phase (``udt_sitl.controller``):
+Control per phase (``udt_sitl.companion.controller``):
 
 * free flight (TAKEOFF .. APPROACH, RETREAT, LAND): the baseline altitude thrust T_base with the
   free-flight integrator, and tilt from a PD on the horizontal position error towards a moving
@@ -46,8 +46,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from firmware_interface.scenario import Scenario
-from udt_sitl import model
-from udt_sitl.controller import (
+from udt_sitl.companion import model
+from udt_sitl.companion.controller import (
     ForcePidState,
     ZIntegrator,
     attitude_setpoint,
@@ -60,7 +60,7 @@ from udt_sitl.controller import (
     tilt_factor,
     tilt_from_position,
 )
-from udt_sitl.model import rot_x
+from udt_sitl.companion.model import rot_x
 
 Vec = NDArray[np.float64]
 
@@ -214,7 +214,7 @@ class MissionPlan:
 
 
 def plan_mission(s: Scenario) -> MissionPlan:
-    """The pose for the requested force or roll (``udt_sitl.model``), and where to fly.
+    """The pose for the requested force or roll (``udt_sitl.companion.model``), and where to fly.
 
     Raises the model's typed ``ModelError`` (singular, infeasible, over the thrust limit) or
     ``MissionPlanError`` before anything flies.

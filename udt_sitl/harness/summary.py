@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from firmware_interface.scenario import Scenario
-from udt_sitl import model
+from udt_sitl.companion import model
 
 SETTLE_BAND = 0.05
 SS_WINDOW_S = 2.0

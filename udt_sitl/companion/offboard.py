@@ -57,8 +57,8 @@ from firmware_interface.link import (
 from firmware_interface.scenario import Scenario, ScenarioError, resolve
 from firmware_interface.signing import SigningConfig, SigningError, load_key
 from firmware_interface.tap import Tap
-from udt_sitl import model
-from udt_sitl.mission import (
+from udt_sitl.companion import model
+from udt_sitl.companion.mission import (
     Mission,
     MissionPlan,
     MissionPlanError,
@@ -67,14 +67,14 @@ from udt_sitl.mission import (
     Telemetry,
     plan_mission,
 )
-from udt_sitl.observer import (
+from udt_sitl.companion.observer import (
     HybridWrenchObserver,
     KalmanWrenchObserver,
     ObserverDivergedError,
     WrenchEstimate,
     sample_from_wire,
 )
-from udt_sitl.thrust import RotorModel
+from udt_sitl.companion.thrust import RotorModel
 
 __all__ = ["OffboardNode", "build_parser", "main"]
 

@@ -10,7 +10,7 @@ programs allow and one seed gives one run. ``--realtime [--speed X]`` paces the 
 wall clock with the companion free-running, as on a bench.
 
 With ``--autopilot px4`` / ``ardupilot`` the simulated autopilot is replaced by a real SITL
-binary named by ``PX4_SITL_BIN`` / ``ARDUPILOT_SITL_BIN`` (PROTOCOLS.md §1-4, ``udt_sitl.sitl``):
+binary named by ``PX4_SITL_BIN`` / ``ARDUPILOT_SITL_BIN`` (PROTOCOLS.md §1-4, ``udt_sitl.harness.sitl``):
 the lowest free instance (PX4 ``-i N``: 4560 + N, 14540 + N; ArduPilot ``-I N``: 9002 + 10 N,
 tcp:5760 + 10 N), so runs side by side do not collide.
 """
@@ -43,9 +43,9 @@ from firmware_interface import tap
 from firmware_interface.companion_clock import END_TAIL_US
 from firmware_interface.link import parse_url
 from firmware_interface.scenario import Scenario, ScenarioError, load_case, resolve, to_dict
-from udt_sitl import model
-from udt_sitl.paper_table import print_table, table_rows
-from udt_sitl.sitl import (
+from udt_sitl.companion import model
+from udt_sitl.harness.paper_table import print_table, table_rows
+from udt_sitl.harness.sitl import (
     ArduPilotSitl,
     Claim,
     Px4Sitl,
@@ -55,7 +55,7 @@ from udt_sitl.sitl import (
     px4_sitl_params,
     sitl_binary,
 )
-from udt_sitl.summary import desired_pose, json_safe, summarize
+from udt_sitl.harness.summary import desired_pose, json_safe, summarize
 
 LISTEN_RE = re.compile(r"udt-sim: listening on (tcp|udp):([\d.]+):(\d+)")
 START_TIMEOUT_S = 60.0
@@ -448,7 +448,7 @@ class Stack:
             )
             conn = f"udpin:127.0.0.1:{self.offboard_port}"
         dialect = "ardupilot" if self.autopilot == "ardupilot" else "px4"
-        argv = [*_entry("udt_sitl.offboard"), "--connect", conn, "--autopilot", dialect]
+        argv = [*_entry("udt_sitl.companion.offboard"), "--connect", conn, "--autopilot", dialect]
         argv += ["--scenario", str(self.scenario_file), "--record-to", str(self.files["companion"])]
         argv += ["--summary-out", str(self.out / "companion.json")]
         if self.mocap_port:
@@ -506,7 +506,7 @@ class Stack:
             self._start_ardupilot()
 
     def _start_px4(self) -> None:
-        """PX4 SITL connecting to the plant (udt_sitl.sitl.Px4Sitl: instance, bin links,
+        """PX4 SITL connecting to the plant (udt_sitl.harness.sitl.Px4Sitl: instance, bin links,
         px4-rc.params, working folder ``<out>/px4`` with its ULog)."""
         assert isinstance(self.sitl, Px4Sitl)
         self.sitl.prepare()
@@ -514,7 +514,7 @@ class Stack:
         self._spawn("autopilot", self.sitl.argv(), cwd=str(self.sitl.work))
 
     def _start_ardupilot(self) -> None:
-        """ArduCopter SITL with the JSON backend (udt_sitl.sitl.ArduPilotSitl: instance,
+        """ArduCopter SITL with the JSON backend (udt_sitl.harness.sitl.ArduPilotSitl: instance,
         defaults file, working folder ``<out>/ardupilot`` with its dataflash log)."""
         assert isinstance(self.sitl, ArduPilotSitl)
         self.sitl.prepare()
@@ -749,7 +749,7 @@ def run(
     opts = dataclasses.replace(options or RunOptions(), **changes)
     t_wall0 = time.monotonic()  # wall_time_s and the start-up include the checks below
     pose = desired_pose(scenario)  # raises before flight
-    from udt_sitl.mission import plan_mission
+    from udt_sitl.companion.mission import plan_mission
 
     plan_mission(scenario)  # the arm's limits and the approach geometry (MissionPlanError)
     if (
@@ -780,7 +780,9 @@ class _Session:
         self.t_wall0 = t_wall0
         self.opts = opts
         self.rrd = out / "recording.rrd"
-        self.recorder: Any = None  # udt_sitl.recorder.Recorder once open (Rerun imported late)
+        self.recorder: Any = (
+            None  # udt_sitl.harness.recorder.Recorder once open (Rerun imported late)
+        )
         self.recorder_lock = threading.Lock()  # the idle worker, or the end of an interrupted run
         self.stack = Stack(
             scenario,
@@ -847,7 +849,7 @@ class _Session:
         with self.recorder_lock:
             if self.opts.record and self.recorder is None:
                 # after the start: importing Rerun overlaps the programs' start-up
-                from udt_sitl.recorder import Recorder
+                from udt_sitl.harness.recorder import Recorder
 
                 self.recorder = Recorder(self.rrd, self.scenario, spawn=self.opts.spawn)
 

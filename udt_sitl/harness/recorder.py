@@ -113,7 +113,7 @@ class Recorder:
         self._last_pose: tuple[int, list[float], list[float]] | None = None
         self._last_contact_w: list[float] | None = None
         self.records = 0
-        from udt_sitl.summary import desired_pose
+        from udt_sitl.harness.summary import desired_pose
 
         self.f_des = float(desired_pose(scenario).force_n)
         # in the plate, across the plate's tilt axis X: the direction a side view sees

@@ -7,7 +7,7 @@ import math
 from typing import Any
 
 from firmware_interface.scenario import load_case
-from udt_sitl import model
+from udt_sitl.companion import model
 
 TABLE_KEYS = ("case", "beta_deg", "roll_deg", "alpha_deg", "force_n", "thrust_n")
 

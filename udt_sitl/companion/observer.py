@@ -48,8 +48,8 @@ from filterpy.kalman import KalmanFilter
 from numpy.typing import NDArray
 
 from firmware_interface.scenario import Scenario
-from udt_sitl.model import rot_x
-from udt_sitl.thrust import RotorModel
+from udt_sitl.companion.model import rot_x
+from udt_sitl.companion.thrust import RotorModel
 
 Vec = NDArray[np.float64]
 Mat = NDArray[np.float64]

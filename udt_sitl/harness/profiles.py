@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from udt_sitl import model
+from udt_sitl.companion import model
 
 BETAS_DEG = (10.0, 30.0, 60.0, 80.0, 90.0)
 
