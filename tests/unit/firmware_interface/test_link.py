@@ -346,20 +346,35 @@ def test_dispatcher_counts_a_raising_handler_as_handled() -> None:
     assert d.handled == 1  # the first heartbeat reached its handler, the second never did
 
 
-def test_udp_poll_waits_its_timeout_and_wakes_on_a_datagram() -> None:
-    """UDP waits go through the registered poller in milliseconds: an empty wait lasts its
-    timeout (neither returns at once nor blocks without limit), a datagram already queued is
-    returned by a waiting poll, and a negative remaining time means no wait."""
+def test_udp_poll_waits_its_timeout_and_wakes_on_a_datagram(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """UDP waits go through the registered poller in milliseconds: an empty wait asks it for
+    its whole timeout, once (neither returns at once nor blocks without limit), a datagram
+    already queued is returned by a waiting poll, and a negative remaining time means no wait.
+
+    The link's clock is frozen for the empty wait, so the wait it asks for is exactly the
+    timeout whatever the machine's speed; the poller itself really waits those 50 ms."""
     import threading
-    import time
+
+    from firmware_interface import link as link_mod
 
     rx = Link("udpin:127.0.0.1:0")
     tx = Link(f"udpout:127.0.0.1:{rx.local_address[1]}", source_system=3)
+    real_ready = rx._t._ready  # type: ignore[attr-defined]
+    waits: list[float | None] = []
+
+    def ready(ms: float | None) -> Any:
+        waits.append(ms)
+        return real_ready(ms)
+
     try:
-        t0 = time.monotonic()
-        assert rx.poll(0.05) == []
-        # poll() rounds its millisecond timeout up; 40 ms allows for clock granularity only.
-        assert time.monotonic() - t0 >= 0.04
+        with monkeypatch.context() as mp:
+            mp.setattr(link_mod, "time", types.SimpleNamespace(monotonic=lambda: 100.0))
+            mp.setattr(rx._t, "_ready", ready)
+            assert rx.poll(0.05) == []
+        # one non-blocking check of what is queued, then one wait of the whole 50 ms
+        assert waits == [0, pytest.approx(50.0)]
         assert rx._t.wait_readable(-1.0) is False  # clamped to 0: returns at once
         sent = threading.Event()
 

@@ -74,11 +74,16 @@ def test_from_file(tmp_path: Path) -> None:
 
 
 def test_clock_tracks_real_time_since_2015_and_never_goes_back() -> None:
+    def ticks(unix_ns: int) -> int:  # 10 us ticks since the 2015 epoch
+        return (unix_ns - EPOCH_2015_UNIX_S * 1_000_000_000) // 10_000
+
+    before = time.time_ns()
     clock = SigningClock()
-    expected = (time.time() - EPOCH_2015_UNIX_S) * 100_000  # 10 us ticks
     t0 = clock.now()
-    # 1 s of slack for the two clock reads on a loaded machine
-    assert abs(t0 - expected) < 100_000
+    after = time.time_ns()
+    # between the real-time reads around it, however long they took (+1 tick: the rounding of
+    # the clock's two parts)
+    assert ticks(before) <= t0 <= ticks(after) + 1
     samples = [clock.now() for _ in range(1000)]
     assert all(b >= a for a, b in itertools.pairwise(samples))
     assert samples[-1] >= t0
