@@ -1,4 +1,4 @@
-"""PX4 simulator-protocol codec: MAVLink 2 framing and the HIL messages (PROTOCOLS.md section 1).
+"""PX4 simulator-protocol messages over the project's MAVLink codec (PROTOCOLS.md section 1).
 
 Both sides of the PX4 simulator interface use this module: the plant (``sim.bridge``) encodes
 HIL_SENSOR / HIL_GPS / HIL_STATE_QUATERNION and decodes HIL_ACTUATOR_CONTROLS; the simulated
@@ -7,8 +7,9 @@ autopilot decodes the sensors and encodes the actuator controls.
 Why hand-written packers: these messages go out 250 times a sim second and pymavlink's
 generic ``pack`` path costs tens of microseconds each. The packers here take their wire layout
 (struct format, field order, CRC_EXTRA) from pymavlink's generated ``common`` dialect at import
-time, so they produce the same bytes as pymavlink (``tests/unit/test_px4_sim_codec.py``
-checks it byte for byte) without repeating any number by hand.
+time and frame them through ``firmware_interface.mavlink.codec.frame``, so they produce the same
+bytes as pymavlink (``tests/unit/firmware_interface/test_px4_sim_codec.py`` checks it byte for
+byte) without repeating any number by hand.
 
 API summary
 -----------
@@ -20,9 +21,11 @@ API summary
   ``hil_actuator_controls``, ``named_value_float``, ``command_ack``, ``command_long``,
   ``heartbeat``, ``odometry`` and the generic ``pack(name, **fields)``; each returns one
   MAVLink 2 frame (bytes) and advances the sequence number.
-- ``FrameParser``: ``feed(data) -> list[Frame]``; checks CRC for every message of the common
-  dialect, resynchronises on garbage, counts what it dropped (``bad_crc``, ``garbage_bytes``,
-  ``unknown_msgid``), never raises on bad input. Accepts MAVLink 1 and 2, signed or not.
+- ``FrameParser``: ``feed(data) -> list[Frame]``, the codec's ``Parser`` delivering frames:
+  checks CRC for every message of the common dialect, resynchronises on garbage by the codec's
+  rule, counts what it dropped (``bad_crc``, ``garbage_bytes``, ``garbage_runs``,
+  ``unknown_msgid``), never raises on bad input. Accepts MAVLink 1 and 2, signed or not
+  (signatures are not checked on this link: PX4 does not sign it).
 - ``decode(frame)`` -> a ``Message`` (message name plus a dict of fields, arrays as tuples);
   fast paths ``decode_hil_actuator_controls`` and ``decode_hil_sensor`` return named tuples.
 
@@ -31,14 +34,15 @@ Frames: every vector here is on the wire, so NED / FRD (PROTOCOLS.md).
 
 from __future__ import annotations
 
-import binascii
 import struct
-from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntFlag
 from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import common as _mav
+
+from firmware_interface.mavlink.codec import CRC_EXTRA, Parser
+from firmware_interface.mavlink.codec import frame as _frame
 
 __all__ = [
     "HIL_ACTUATOR_CONTROLS_LOCKSTEP",
@@ -52,7 +56,6 @@ __all__ = [
     "MavlinkPacker",
     "Message",
     "SensorFields",
-    "crc16_mcrf4xx",
     "decode",
     "decode_hil_actuator_controls",
     "decode_hil_sensor",
@@ -89,45 +92,6 @@ HIL_ACTUATOR_CONTROLS_LOCKSTEP = _mav.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
 #: HIL_ACTUATOR_CONTROLS.mode / HEARTBEAT.base_mode bit: armed.
 MODE_FLAG_SAFETY_ARMED = _mav.MAV_MODE_FLAG_SAFETY_ARMED
 MAV_CMD_SET_MESSAGE_INTERVAL = _mav.MAV_CMD_SET_MESSAGE_INTERVAL
-
-_MAGIC_V2 = 0xFD
-_MAGIC_V1 = 0xFE
-_SIGNED = 0x01
-_SIGNATURE_LEN = 13
-
-
-# ---- CRC-16/MCRF4XX (MAVLink "X.25") ---------------------------------------------------------
-
-_REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
-
-
-def _crc_binascii(data: bytes, crc: int = 0xFFFF) -> int:
-    """MCRF4XX (reflected CCITT) through binascii's non-reflected CCITT on bit-reversed bytes.
-
-    A reflected CRC over input bytes equals the bit reversal of the non-reflected CRC over the
-    bit-reversed bytes with the bit-reversed initial value; both steps run in C.
-    """
-    r = binascii.crc_hqx(data.translate(_REV8), (_REV8[crc & 0xFF] << 8) | _REV8[crc >> 8])
-    return (_REV8[r & 0xFF] << 8) | _REV8[r >> 8]
-
-
-try:  # the same C implementation pymavlink uses when present
-    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
-
-    def crc16_mcrf4xx(data: bytes, crc: int = 0xFFFF) -> int:
-        """CRC-16/MCRF4XX of data, continuing from crc."""
-        return int(_mcrf4xx(data, crc))
-
-except ImportError:  # pragma: no cover - fastcrc ships with pymavlink's usual installs
-    crc16_mcrf4xx = _crc_binascii
-    _mcrf4xx = _crc_binascii  # type: ignore[assignment]
-
-#: The CRC for the packer's hot path: the C function itself when fastcrc is there (no wrapper
-#: call per frame; it returns an int already).
-_crc = _mcrf4xx
-#: CRC-extra byte per message id, filled on first use.
-_CRC_EXTRA_BYTES: dict[int, bytes] = {}
-
 
 # ---- message layouts from pymavlink's generated dialect -------------------------------------
 
@@ -168,45 +132,11 @@ _BY_NAME: dict[str, _Layout] = {lay.name: lay for lay in _LAYOUTS.values()}
 #: message ids by name, for handler tables.
 MSG_ID: dict[str, int] = {name: lay.msgid for name, lay in _BY_NAME.items()}
 
-#: FrameParser's fast path per message id: (msgid, CRC-extra byte, full payload length).
-_FAST_IN: dict[int, tuple[int, bytes, int]] = {
-    lay.msgid: (lay.msgid, bytes((lay.crc_extra,)), lay.length) for lay in _LAYOUTS.values()
-}
-
 _L_SENSOR = _BY_NAME["HIL_SENSOR"]
 _L_GPS = _BY_NAME["HIL_GPS"]
 _L_STATE_Q = _BY_NAME["HIL_STATE_QUATERNION"]
 _L_ACT = _BY_NAME["HIL_ACTUATOR_CONTROLS"]
 _L_NVF = _BY_NAME["NAMED_VALUE_FLOAT"]
-
-_HDR_V2 = struct.Struct("<BBBBBBBHB")
-_HDR_V2_NO_MAGIC = struct.Struct("<BBBBBBHB")  # the same header after the magic byte
-
-
-_Framer = Callable[["MavlinkPacker", bytes], bytes]
-#: One framer per message id, made on first use.
-_FRAMERS: dict[int, _Framer] = {}
-
-
-def _framer(layout: _Layout) -> _Framer:
-    """`frame(packer, payload)` for one message: hot (every plant tick, both ends), so the
-    message id bytes, the CRC-extra byte and the functions are bound once here; rstrip (in C)
-    only when the last byte is zero; the header packed without the magic byte."""
-    msgid = layout.msgid
-    id_lo, id_hi = msgid & 0xFFFF, msgid >> 16
-    extra = bytes((layout.crc_extra,))
-    head = _HDR_V2_NO_MAGIC.pack
-    crc = _crc
-
-    def frame(pk: MavlinkPacker, payload: bytes) -> bytes:
-        if not payload[-1]:  # else nothing to truncate (HIL_ACTUATOR_CONTROLS: mode is last)
-            payload = payload.rstrip(b"\x00") or b"\x00"  # at least one byte stays
-        seq = pk.seq
-        pk.seq = (seq + 1) & 0xFF
-        body = head(len(payload), 0, 0, seq, pk.sysid, pk.compid, id_lo, id_hi) + payload
-        return b"\xfd" + body + crc(extra, crc(body, 0xFFFF)).to_bytes(2, "little")
-
-    return frame
 
 
 class MavlinkPacker:
@@ -220,10 +150,12 @@ class MavlinkPacker:
     # -- the generic path (any common-dialect message) --
     def frame(self, layout: _Layout, payload: bytes) -> bytes:
         """Frame one payload (full length): MAVLink 2 trailing-zero truncation, header, CRC."""
-        framer = _FRAMERS.get(layout.msgid)
-        if framer is None:
-            framer = _FRAMERS[layout.msgid] = _framer(layout)
-        return framer(self, payload)
+        return self._frame(layout.msgid, CRC_EXTRA[layout.msgid], payload)
+
+    def _frame(self, msgid: int, crc_extra: bytes, payload: bytes) -> bytes:
+        seq = self.seq
+        self.seq = (seq + 1) & 0xFF
+        return _frame(msgid, crc_extra, payload, seq, self.sysid, self.compid)
 
     def pack(self, name: str, **fields: Any) -> bytes:
         """Any message by its MAVLink name; missing fields are zero, arrays given as sequences."""
@@ -277,7 +209,7 @@ class MavlinkPacker:
             fields_updated,
             sensor_id,
         )
-        return _FRAME_SENSOR(self, payload)
+        return self._frame(_L_SENSOR.msgid, _X_SENSOR, payload)
 
     def hil_gps(
         self,
@@ -312,7 +244,7 @@ class MavlinkPacker:
             gps_id,
             yaw_cdeg,
         )
-        return _FRAME_GPS(self, payload)
+        return self._frame(_L_GPS.msgid, _X_GPS, payload)
 
     def hil_state_quaternion(
         self,
@@ -348,7 +280,7 @@ class MavlinkPacker:
             acc_frd_mg[1],
             acc_frd_mg[2],
         )
-        return _FRAME_STATE_Q(self, payload)
+        return self._frame(_L_STATE_Q.msgid, _X_STATE_Q, payload)
 
     def hil_actuator_controls(
         self, time_usec: int, controls: tuple[float, ...] | list[float], mode: int, flags: int
@@ -356,10 +288,10 @@ class MavlinkPacker:
         if len(controls) != 16:
             raise ValueError(f"HIL_ACTUATOR_CONTROLS needs 16 controls, got {len(controls)}")
         payload = _L_ACT.struct.pack(time_usec, flags, *controls, mode)
-        return _FRAME_ACT(self, payload)
+        return self._frame(_L_ACT.msgid, _X_ACT, payload)
 
     def named_value_float(self, time_boot_ms: int, name: bytes, value: float) -> bytes:
-        return _FRAME_NVF(self, _NVF_PACK(time_boot_ms, value, name))
+        return self._frame(_L_NVF.msgid, _X_NVF, _NVF_PACK(time_boot_ms, value, name))
 
     def command_ack(
         self, command: int, result: int, target_system: int = 0, target_component: int = 0
@@ -404,11 +336,11 @@ class MavlinkPacker:
         )
 
 
-_FRAME_SENSOR = _FRAMERS[_L_SENSOR.msgid] = _framer(_L_SENSOR)
-_FRAME_GPS = _FRAMERS[_L_GPS.msgid] = _framer(_L_GPS)
-_FRAME_STATE_Q = _FRAMERS[_L_STATE_Q.msgid] = _framer(_L_STATE_Q)
-_FRAME_ACT = _FRAMERS[_L_ACT.msgid] = _framer(_L_ACT)
-_FRAME_NVF = _FRAMERS[_L_NVF.msgid] = _framer(_L_NVF)
+_X_SENSOR = CRC_EXTRA[_L_SENSOR.msgid]
+_X_GPS = CRC_EXTRA[_L_GPS.msgid]
+_X_STATE_Q = CRC_EXTRA[_L_STATE_Q.msgid]
+_X_ACT = CRC_EXTRA[_L_ACT.msgid]
+_X_NVF = CRC_EXTRA[_L_NVF.msgid]
 _NVF_PACK = _L_NVF.struct.pack
 
 _FIELD_CHARS: dict[int, dict[str, str]] = {}
@@ -441,157 +373,39 @@ class Frame(NamedTuple):
     payload: bytes  # zero-padded to the message's full length
 
 
-class FrameParser:
-    """Splits a byte stream into MAVLink frames; drops and counts what is not a valid frame."""
-
-    def __init__(self) -> None:
-        self._buf = bytearray()
-        self.frames = 0
-        self.bad_crc = 0
-        self.garbage_bytes = 0
-        self.garbage_runs = 0  # stretches of bytes skipped between frames (one per resync)
-        self.unknown_msgid = 0
-
-    def feed(self, data: bytes) -> list[Frame]:
-        # With nothing left over (the lockstep case: one whole answer per read) the frames are
-        # read from data itself, without copying it into the buffer and out again.
-        buf: bytes | bytearray
-        if self._buf:
-            buf = self._buf
-            buf += data
-        else:
-            buf = data
-        copy = type(buf) is not bytes  # slices of the bytearray buffer: make them bytes
-        out: list[Frame] = []
-        i = 0
-        n = len(buf)
-        fast = _FAST_IN
-        crc16 = _crc
-        new = tuple.__new__
-        n_fast = 0
-        while i < n:
-            # Fast path, every frame of a healthy link: a whole unsigned MAVLink 2 frame of a
-            # common-dialect message with a good CRC. Anything else goes to the general path
-            # below, which decides about it exactly as if there were no fast path.
-            if buf[i] == _MAGIC_V2 and n - i >= 12 and not buf[i + 2] & _SIGNED:
-                plen = buf[i + 1]
-                end = i + 10 + plen
-                if end + 2 <= n:
-                    info = fast.get(buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16))
-                    if info is not None and crc16(info[1], crc16(buf[i + 1 : end], 0xFFFF)) == (
-                        buf[end] | (buf[end + 1] << 8)
-                    ):
-                        msgid, _, full = info
-                        payload = buf[i + 10 : end]
-                        if copy:
-                            payload = bytes(payload)
-                        if plen < full:  # MAVLink 2 trailing-zero truncation
-                            payload = payload.ljust(full, b"\x00")
-                        elif plen > full:
-                            payload = payload[:full]
-                        out.append(new(Frame, (msgid, buf[i + 5], buf[i + 6], payload)))
-                        n_fast += 1
-                        i = end + 2
-                        continue
-            status, frame, total = _try_frame(buf, i)
-            if status == _OK:
-                assert frame is not None
-                out.append(frame)
-                self.frames += 1
-                i += total
-            elif status == _NOT_MAGIC:
-                j = _next_magic(buf, i + 1)
-                self.garbage_bytes += j - i
-                self.garbage_runs += 1
-                i = j
-            elif status == _INCOMPLETE:
-                # A stray magic byte announcing a long frame must not stall a lockstep link
-                # (no more bytes come until we answer): skip it if a complete valid frame
-                # starts later in the buffer.
-                j = _later_valid_frame(buf, i + 1)
-                if j < 0:
-                    break
-                self.garbage_bytes += j - i
-                self.garbage_runs += 1
-                i = j
-            else:
-                if status == _BAD_CRC:
-                    self.bad_crc += 1
-                else:
-                    self.unknown_msgid += 1
-                # no trustworthy length: resynchronise on the next byte
-                self.garbage_bytes += 1
-                i += 1
-        self.frames += n_fast
-        if buf is self._buf:
-            del buf[:i]
-        elif i < n:
-            self._buf = bytearray(buf[i:])
-        return out
+_PAD = [bytes(k) for k in range(256)]  # zero padding by length (a payload is < 256 bytes)
+_new_tuple = tuple.__new__
 
 
-_OK, _NOT_MAGIC, _INCOMPLETE, _BAD_CRC, _UNKNOWN = range(5)
-
-
-def _try_frame(buf: bytes | bytearray, i: int) -> tuple[int, Frame | None, int]:
-    n = len(buf)
-    magic = buf[i]
-    if magic == _MAGIC_V2:
-        if n - i < 10:
-            return _INCOMPLETE, None, 0
-        plen = buf[i + 1]
-        total = 12 + plen + (_SIGNATURE_LEN if buf[i + 2] & _SIGNED else 0)
-        if n - i < total:
-            return _INCOMPLETE, None, 0
-        msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
-        sysid, compid = buf[i + 5], buf[i + 6]
-        pl_start = i + 10
-    elif magic == _MAGIC_V1:
-        if n - i < 6:
-            return _INCOMPLETE, None, 0
-        plen = buf[i + 1]
-        total = 8 + plen
-        if n - i < total:
-            return _INCOMPLETE, None, 0
-        msgid = buf[i + 5]
-        sysid, compid = buf[i + 3], buf[i + 4]
-        pl_start = i + 6
-    else:
-        return _NOT_MAGIC, None, 0
-    body_end = pl_start + plen
+def _frame_decoder(msgid: int) -> tuple[bytes, Any] | None:
+    """The codec's Decoder of msgid delivering a Frame (payload zero-padded to full length)."""
     lay = _LAYOUTS.get(msgid)
     if lay is None:
-        # no CRC_EXTRA to check it with: a frame cannot be told from noise
-        return _UNKNOWN, None, 0
-    extra = _CRC_EXTRA_BYTES.get(msgid)
-    if extra is None:
-        extra = _CRC_EXTRA_BYTES[msgid] = bytes((lay.crc_extra,))
-    crc = _crc(extra, _crc(buf[i + 1 : body_end], 0xFFFF))
-    if crc != (buf[body_end] | (buf[body_end + 1] << 8)):
-        return _BAD_CRC, None, 0
-    payload = bytes(buf[pl_start:body_end])
+        return None
     full = lay.length
-    if plen < full:
-        payload += bytes(full - plen)
-    elif plen > full:
-        payload = payload[:full]
-    return _OK, Frame(msgid, sysid, compid, payload), total
+
+    def decode(buf: bytes, i: int, hlen: int, mlen: int, _n: int, hd: Any, *_: Any) -> Frame:
+        start = i + hlen
+        payload = buf[start : start + mlen]
+        if mlen < full:  # MAVLink 2 trailing-zero truncation undone
+            payload += _PAD[full - mlen]
+        elif mlen > full:  # a newer dialect's extensions: not ours
+            payload = payload[:full]
+        # tuple.__new__: the named tuple's generated __new__ is a Python-level call
+        return _new_tuple(Frame, (msgid, hd[5], hd[6], payload))
+
+    return CRC_EXTRA[msgid], decode
 
 
-def _later_valid_frame(buf: bytes | bytearray, start: int) -> int:
-    j = _next_magic(buf, start)
-    while j < len(buf):
-        if _try_frame(buf, j)[0] == _OK:
-            return j
-        j = _next_magic(buf, j + 1)
-    return -1
+class FrameParser(Parser):
+    """The codec's parser delivering `Frame`s of the common dialect, for a stream: counts
+    frames, bad_crc, garbage_bytes, garbage_runs and unknown_msgid by the codec's resync rule
+    (firmware_interface.mavlink.codec), never raises on bad input."""
 
+    __slots__ = ()
 
-def _next_magic(buf: bytes | bytearray, start: int) -> int:
-    a = buf.find(b"\xfd", start)
-    b = buf.find(b"\xfe", start)
-    cands = [x for x in (a, b) if x >= 0]
-    return min(cands) if cands else len(buf)
+    def __init__(self) -> None:
+        super().__init__(_frame_decoder)
 
 
 # ---- decoding ---------------------------------------------------------------------------
@@ -639,7 +453,6 @@ class ActuatorControls(NamedTuple):
 
 
 _ACT_UNPACK = _L_ACT.struct.unpack
-_new_tuple = tuple.__new__
 
 
 def decode_hil_actuator_controls(payload: bytes) -> ActuatorControls:

@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mav
 
 from firmware_interface import px4_sim
+from firmware_interface.mavlink.crc import crc16
 from firmware_interface.px4_sim import (
     FrameParser,
     MavlinkPacker,
@@ -45,14 +46,17 @@ def test_fields_updated_groups_match_protocol() -> None:
     ) | SensorFields.DIFF_PRESS == SensorFields.ALL
 
 
-def test_crc_implementations_agree() -> None:
+def test_the_codec_crc_is_pymavlinks_x25() -> None:
     rng = np.random.default_rng(3)
     for n in (1, 9, 60, 280):
         data = rng.integers(0, 256, n, dtype=np.uint8).tobytes()
-        assert px4_sim._crc_binascii(data) == px4_sim.crc16_mcrf4xx(data)
-        assert px4_sim._crc_binascii(data, 0x1234) == px4_sim.crc16_mcrf4xx(data, 0x1234)
+        assert crc16(data) == mav.x25crc(data).crc
+        ref = mav.x25crc()
+        ref.crc = 0x1234
+        ref.accumulate(data)
+        assert crc16(data, 0x1234) == ref.crc
     # the CRC-16/MCRF4XX check value of "123456789"
-    assert px4_sim._crc_binascii(b"123456789") == 0x6F91
+    assert crc16(b"123456789") == 0x6F91
 
 
 finite = st.floats(-1e4, 1e4, allow_nan=False, width=32)
@@ -242,7 +246,7 @@ def _stream_pieces() -> list[bytes]:
     nvf = mav.MAVLink_named_value_float_message
     body = struct.pack("<BBBBBBHB", nvf.unpacker.size + 2, 0, 0, 5, 1, 1, nvf.id, 0)
     body += nvf.unpacker.pack(9, 0.5, b"ARM_JOINT") + b"\x01\x02"
-    crc = px4_sim.crc16_mcrf4xx(bytes((nvf.crc_extra,)), px4_sim.crc16_mcrf4xx(body))
+    crc = crc16(bytes((nvf.crc_extra,)), crc16(body))
     long_payload = b"\xfd" + body + crc.to_bytes(2, "little")
     return [
         *good,
@@ -261,31 +265,24 @@ def _stream_pieces() -> list[bytes]:
     order=st.lists(st.integers(0, 10), min_size=1, max_size=12),
     cuts=st.lists(st.integers(0, 600), max_size=6),
 )
-def test_parser_fast_path_changes_nothing(order: list[int], cuts: list[int]) -> None:
-    """feed()'s in-line path for healthy MAVLink 2 frames gives the frames and counters the
-    general path (_try_frame) gives alone, for any mix of frames and junk and any segmentation."""
+def test_parser_frames_do_not_depend_on_segmentation_for_any_mix(
+    order: list[int], cuts: list[int]
+) -> None:
+    """Any mix of frames and junk, in any segmentation, gives the frames the whole stream
+    gives (one parser, one resync rule: tests/unit/firmware_interface/test_mavlink_codec.py
+    checks its counters)."""
     pieces = _stream_pieces()
     stream = b"".join(pieces[k % len(pieces)] for k in order)
     bounds = [*sorted({min(c, len(stream)) for c in cuts}), len(stream)]
-
-    def run(parser: FrameParser) -> tuple[list[px4_sim.Frame], tuple[int, ...]]:
-        out: list[px4_sim.Frame] = []
-        k = 0
-        for c in bounds:
-            out += parser.feed(stream[k:c])
-            k = c
-        counts = (parser.frames, parser.bad_crc, parser.garbage_bytes, parser.unknown_msgid)
-        return out, (*counts, len(parser._buf))
-
-    fast = run(FrameParser())
-    saved = dict(px4_sim._FAST_IN)
-    px4_sim._FAST_IN.clear()  # every frame through the general path
-    try:
-        general = run(FrameParser())
-    finally:
-        px4_sim._FAST_IN.update(saved)
-    assert fast == general
-    assert all(type(f.payload) is bytes for f in fast[0])
+    want = FrameParser().feed(stream)
+    parser = FrameParser()
+    got: list[px4_sim.Frame] = []
+    k = 0
+    for c in bounds:
+        got += parser.feed(stream[k:c])
+        k = c
+    assert got == want
+    assert all(type(f.payload) is bytes for f in got)
 
 
 def test_named_tuple_decoders_build_the_named_tuples() -> None:

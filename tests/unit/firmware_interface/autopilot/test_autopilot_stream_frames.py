@@ -93,9 +93,13 @@ def _reference(srv: oa.OffboardServer, k: int) -> Any:
 
 
 def _fixed_signing_clock(link: Link) -> None:
-    # The signature's timestamp is wall-clock based; both links must stamp alike to compare.
-    stamps = iter(range(1_000_000, 2_000_000, 7))
-    link._signing_timestamp = lambda: next(stamps)  # type: ignore[method-assign]
+    # The signature's timestamp is wall-clock based; both links must stamp alike to compare:
+    # a clock stopped ahead of both links' start, so each signs T, T + 1, ...
+    class _Stopped:
+        def now(self) -> int:
+            return 10**14
+
+    link._sign_clock = _Stopped()
 
 
 @pytest.mark.parametrize("signed", [False, True])
