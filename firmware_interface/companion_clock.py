@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import socket
 import struct
+from typing import Any
 
 #: the companion's "I am ending: do not wait for me"
 DONE_US = 2**62
@@ -26,11 +27,15 @@ class ClockReport:
     """The companion's side: after each batch of autopilot messages the sim time acted on, and
     DONE_US at the end, so that the plant does not wait for a companion that has finished."""
 
-    def __init__(self, address: tuple[str, int]) -> None:
+    def __init__(self, address: tuple[str, int], sock: Any = None) -> None:
+        """``sock``: a connected datagram socket to send on (an in-process
+        ``firmware_interface.memory.MemorySocket``) instead of one to ``address``."""
         self.address = address
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        # send-only: connected, so the kernel delivers nothing from anyone to this socket
-        self.sock.connect(address)
+        if sock is None:
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            # send-only: connected, so the kernel delivers nothing from anyone to this socket
+            sock.connect(address)
+        self.sock = sock
         self._last = -1
 
     def report(self, t_us: int) -> None:

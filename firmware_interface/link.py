@@ -148,6 +148,7 @@ _KIND_ALIASES = {
     "tcpout": "tcp",
     "tcpin": "tcpin",
     "serial": "serial",
+    "mem": "mem",  # in-memory (firmware_interface.memory), given to Link as its transport
 }
 
 
@@ -171,6 +172,8 @@ def parse_url(url: str) -> ParsedUrl:
         port = int(port_s)
     except ValueError as exc:
         raise LinkConfigError(f"connection string {url!r}: {port_s!r} is not a number") from exc
+    if kind == "mem":
+        return ParsedUrl(kind, host, port)
     if kind == "serial":
         if not host:
             raise LinkConfigError(f"connection string {url!r}: missing serial device")
@@ -613,6 +616,7 @@ class Link:
         signing: SigningConfig | None = None,
         name: str = "",
         connect_timeout: float = 10.0,
+        transport: Any = None,
     ) -> None:
         if not 0 <= source_system <= 255 or not 0 <= source_component <= 255:
             raise LinkConfigError(
@@ -637,8 +641,10 @@ class Link:
             self._key = signing.key
         self._parser = Parser(decoder, self._signing)
         kind = self.url.kind
-        transport: _Transport
-        if kind in ("udpin", "udpout"):
+        if kind == "mem":
+            if transport is None:
+                raise LinkConfigError(f"{url!r}: an in-memory link needs its transport")
+        elif kind in ("udpin", "udpout"):
             transport = _Udp(self.url)
         elif kind == "tcp":
             transport = _TcpClient(self.url, connect_timeout)

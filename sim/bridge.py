@@ -27,7 +27,7 @@ import struct
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TextIO
+from typing import Any, TextIO
 
 from pymavlink.dialects.v20 import common as _mav
 
@@ -447,6 +447,7 @@ class Px4Bridge:
         self._server: socket.socket | None = None
         self._conn: socket.socket | None = None
         self._rcvtimeo = False
+        self._readable: Callable[[float], bool] = self._select
         self._lockstep = False
         self._answered = False
         self._first_sent_us = -1
@@ -501,6 +502,18 @@ class Px4Bridge:
         # without SO_RCVTIMEO (another struct timeval layout) the waits fall back to select()
         self._rcvtimeo = _set_rcvtimeo(conn, self.timeout_s)
         self._conn = conn
+
+    def attach(self, conn: Any) -> None:
+        """Serve an autopilot already connected through ``conn``: a socket, or an in-process
+        ``firmware_interface.memory.MemorySocket`` whose reads step the autopilot."""
+        self._conn = conn
+        self._rcvtimeo = True  # its recv returns at once: the lockstep wait loops on it
+        self._readable = conn.readable
+
+    def _select(self, timeout_s: float) -> bool:
+        assert self._conn is not None
+        ready, _, _ = select.select([self._conn], [], [], timeout_s)
+        return bool(ready)
 
     def close(self) -> None:
         for s in (self._conn, self._server):
@@ -574,10 +587,8 @@ class Px4Bridge:
         """
         conn = self._conn
         assert conn is not None
-        if timeout_s is not None:
-            ready, _, _ = select.select([conn], [], [], max(0.0, timeout_s))
-            if not ready:
-                return False
+        if timeout_s is not None and not self._readable(max(0.0, timeout_s)):
+            return False
         try:
             data = conn.recv(1 << 16)
         except (TimeoutError, BlockingIOError):  # SO_RCVTIMEO expired

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import select
 import socket
+from typing import Any
 
 from firmware_interface.companion_clock import DONE_US, END, END_TAIL_US, TIME
 from sim.pacing import wall_s
@@ -49,14 +50,20 @@ class CompanionGate:
         port: int = 0,
         timeout_s: float = 2.0,
         tail_us: int = END_TAIL_US,
+        sock: Any = None,
     ) -> None:
+        """``sock``: a bound non-blocking datagram socket to listen on instead of host:port (an
+        in-process ``firmware_interface.memory.MemorySocket``)."""
         self.max_lag_us = max_lag_us
         self.timeout_s = timeout_s
         self.tail_us = tail_us
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind((host, port))
-        self.sock.setblocking(False)
-        self.port = int(self.sock.getsockname()[1])
+        if sock is None:
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.bind((host, port))
+            sock.setblocking(False)
+            port = int(sock.getsockname()[1])
+        self.sock = sock
+        self.port = port
         self.t_companion_us: int | None = None
         self.end_us: int | None = None  # the sim time the companion ended at
         self.enabled = max_lag_us is not None  # gating (the end is always listened for)

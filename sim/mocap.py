@@ -4,7 +4,7 @@ Each ``sensors.mocap_rate_hz`` sample of the plant's sensor suite (sim/sensors.p
 and attitude with white noise) leaves as one MAVLink 2 ODOMETRY datagram to the companion's
 mocap port (UDP, ``udt-sim --mocap-to HOST:PORT``), the way a lab bridges its mocap server
 (VRPN, NatNet) to the companion computer. The companion forwards it to the autopilot
-(udt_sitl/offboard.py); nothing of it goes over the simulator link.
+(udt_sitl/companion/offboard.py); nothing of it goes over the simulator link.
 
 The datagram: time_usec the sample's sim time; frame_id MAV_FRAME_LOCAL_NED with the world's
 origin and north (the plant's W, as a surveyed lab frame); child_frame_id MAV_FRAME_BODY_FRD;
@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import socket
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mav
 
@@ -36,13 +37,17 @@ _DIAG = (0, 6, 11, 15, 18, 20)
 class MocapStream:
     """A bridge hook: after each tick with a new mocap sample, one ODOMETRY datagram out."""
 
-    def __init__(self, plant: Plant, address: tuple[str, int]) -> None:
+    def __init__(self, plant: Plant, address: tuple[str, int], sock: Any = None) -> None:
+        """``sock``: a connected datagram socket to send on (an in-process
+        ``firmware_interface.memory.MemorySocket``) instead of one to ``address``."""
         cfg = plant.scenario.sensors
         self.address = address
         self.packer = MavlinkPacker(MOCAP_SYSID, MOCAP_COMPID)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        # send-only: connected, so the kernel delivers nothing from anyone to this socket
-        self.sock.connect(address)
+        if sock is None:
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            # send-only: connected, so the kernel delivers nothing from anyone to this socket
+            sock.connect(address)
+        self.sock = sock
         var_p = cfg.mocap_noise_m**2 if cfg.noise else 0.0
         var_r = cfg.mocap_noise_rad**2 if cfg.noise else 0.0
         cov = [0.0] * 21

@@ -659,9 +659,13 @@ class Autopilot:
 
     # ---- the loop --------------------------------------------------------------------------
 
-    def run(self, sim: SimConnection) -> int:
+    def start(self, sim: SimConnection) -> None:
+        """Connected to the plant: its answers go there, and the records begin."""
         self.sim = sim
         self.tap.text(0, "autopilot/mode", self.commander.mode.name, why="boot")
+
+    def run(self, sim: SimConnection) -> int:
+        self.start(sim)
         all_fds = [sim.fileno(), *[s.link.fileno() for s in self.servers]]
         # In pipelined companion lockstep the onboard link is read only at the wait points (the
         # HIGHRES_IMU ticks), so what the companion sends takes effect at a sim time that does
@@ -704,6 +708,14 @@ class Autopilot:
         finally:
             self.close()
         return 0
+
+    def pump(self) -> None:
+        """What the plant has sent so far, processed without waiting: the in-process stack
+        steps the autopilot with it when the plant waits for an answer."""
+        assert self.sim is not None
+        frames = self.sim.read()
+        if frames:
+            self._process(frames)
 
     def _process(self, frames: list[Frame]) -> None:
         """The frames of one read, tick by tick: a HIL_SENSOR, then the ARM_JOINT of its plant

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import socket
 import time
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mav
 
@@ -58,7 +59,7 @@ def pack_actuator_controls(
 class SimConnection:
     def __init__(self, url: str, sysid: int = 1, compid: int = 1) -> None:
         u = parse_url(url)
-        if u.kind != "tcp":
+        if u.kind not in ("tcp", "mem"):
             raise SimConnectError(
                 f"--sim must be tcp:HOST:PORT (PX4 simulator protocol), got {url!r}"
             )
@@ -89,6 +90,11 @@ class SimConnection:
         s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         s.setblocking(False)
         self.sock = s
+        self.send_opening()
+
+    def attach(self, sock: Any) -> None:
+        """Use a connected socket: an in-process ``firmware_interface.memory.MemorySocket``."""
+        self.sock = sock
         self.send_opening()
 
     def send_opening(self) -> None:

@@ -914,28 +914,44 @@ def main(argv: Sequence[str] | None = None) -> int:
         node._say(f"link lost: {exc}")
     finally:
         signal.signal(signal.SIGTERM, prev_term)
-        node.goodbye()
-        tap.close()
-        link.close()
-        if mocap_link is not None:
-            mocap_link.close()
-        if clock is not None:
-            clock.done(node.t_us)
-        if args.summary_out is not None:
-            summ = node.summary()
-            summ["link"] = link.counters.as_dict()  # what arrived, and what was dropped and why
-            if step_cost:
-                # Wall time of dispatch + step + send (includes preemption by the other programs
-                # of a lockstep run), and the process CPU time per step (receive, parse, step, send).
-                c = np.asarray(step_cost) * 1e6
-                summ["step_cost_us"] = {"mean": float(c.mean()), "p99": float(np.percentile(c, 99))}
-                n = max(1, node.steps - steps0)
-                summ["cpu_per_step_us"] = (time.process_time() - cpu0) * 1e6 / n
-            Path(args.summary_out).parent.mkdir(parents=True, exist_ok=True)
-            Path(args.summary_out).write_text(
-                json.dumps(summ, indent=1, allow_nan=False, default=str)
-            )
+        finish(node, tap, [link, mocap_link], clock, args.summary_out, step_cost, cpu0, steps0)
     return rc
+
+
+def finish(
+    node: OffboardNode,
+    tap: Tap,
+    links: Sequence[Link | None],
+    clock: ClockReport | None,
+    summary_out: str | None,
+    step_cost: Sequence[float] = (),
+    cpu0: float | None = None,
+    steps0: int = 0,
+) -> None:
+    """The end of the node, however it ended: the goodbye, the records closed, the links
+    closed, the end reported to the plant's clock, and companion.json (``summary_out``)."""
+    node.goodbye()
+    tap.close()
+    link = links[0]
+    for lk in links:
+        if lk is not None:
+            lk.close()
+    if clock is not None:
+        clock.done(node.t_us)
+    if summary_out is None:
+        return
+    summ = node.summary()
+    if link is not None:
+        summ["link"] = link.counters.as_dict()  # what arrived, and what was dropped and why
+    if step_cost and cpu0 is not None:
+        # Wall time of dispatch + step + send (includes preemption by the other programs of a
+        # lockstep run), and the process CPU time per step (receive, parse, step, send).
+        c = np.asarray(step_cost) * 1e6
+        summ["step_cost_us"] = {"mean": float(c.mean()), "p99": float(np.percentile(c, 99))}
+        n = max(1, node.steps - steps0)
+        summ["cpu_per_step_us"] = (time.process_time() - cpu0) * 1e6 / n
+    Path(summary_out).parent.mkdir(parents=True, exist_ok=True)
+    Path(summary_out).write_text(json.dumps(summ, indent=1, allow_nan=False, default=str))
 
 
 def _terminated(signum: int, frame: object) -> None:
@@ -945,6 +961,26 @@ def _terminated(signum: int, frame: object) -> None:
 def _no_yield() -> None:
     return None
 
+
+def turn(
+    node: OffboardNode,
+    link: Link,
+    mocap_link: Link | None = None,
+    clock: ClockReport | None = None,
+) -> bool:
+    """One pass of the receive loop (``_run``) that does not wait: the mocap poses forwarded,
+    what the autopilot sent dispatched (a control step on each IMU sample), the sim time
+    reported to the plant's clock. The in-process stack steps the companion with it."""
+    msgs = link.poll(0.0)
+    if mocap_link is not None:
+        poses = mocap_link.poll(0.0)
+        if poses:
+            node.forward_mocap(poses)
+    if msgs:
+        node.dispatcher.dispatch(msgs)
+        if clock is not None:
+            clock.report(node.t_us)
+    return bool(msgs)
 
 def _run(
     node: OffboardNode,

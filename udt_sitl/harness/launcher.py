@@ -176,6 +176,40 @@ def cpu_plan(cpus: set[int] | None = None) -> dict[str, int]:
     return {"plant": c[0], "autopilot": c[1], "companion": c[2]}
 
 
+@dataclass(frozen=True)
+class RunFolder:
+    """What a run folder holds before the programs start: the record files they will write,
+    the resolved scenario they all read, and the run's signing key."""
+
+    files: dict[str, Path]  # plant, autopilot, companion -> their JSON-lines records
+    scenario_file: Path
+    signing_key: Path | None = None
+    signing_passphrase: Path | None = None
+
+    @classmethod
+    def prepare(cls, out: Path, scenario: Scenario, *, signing: bool) -> RunFolder:
+        files = {name: out / f"{name}.jsonl" for name in ("plant", "autopilot", "companion")}
+        for f in (*files.values(), out / "summary.json", out / "companion.json"):
+            f.unlink(missing_ok=True)  # a reused folder must not feed the last run's records
+        scenario_file = out / "scenario.toml"
+        scenario_file.write_text(scenario_toml(scenario))
+        if not signing:
+            return cls(files, scenario_file)
+        # a key made for this run and kept in its folder (owner-only): SHA-256 of a passphrase,
+        # as MAVProxy's `signing key PASSPHRASE` and QGroundControl make it, so a ground
+        # station given the passphrase signs with it
+        passphrase = secrets.token_urlsafe(24)
+        key, phrase = out / "signing.key", out / "signing.passphrase"
+        for path, text in (
+            (key, hashlib.sha256(passphrase.encode()).hexdigest()),
+            (phrase, passphrase),
+        ):
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+            with os.fdopen(fd, "w") as kf:
+                kf.write(text + "\n")
+        return cls(files, scenario_file, key, phrase)
+
+
 @dataclass
 class Program:
     name: str
@@ -236,15 +270,11 @@ class Stack:
         self.env = {**os.environ, "PYTHONUNBUFFERED": "1", **(extra_env or {})}
         self.programs: dict[str, Program] = {}
         self.events: queue.Queue[tuple[str, str]] = queue.Queue()
-        self.files = {
-            "plant": self.out / "plant.jsonl",
-            "autopilot": self.out / "autopilot.jsonl",
-            "companion": self.out / "companion.jsonl",
-        }
-        for f in (*self.files.values(), self.out / "summary.json", self.out / "companion.json"):
-            f.unlink(missing_ok=True)  # a reused folder must not feed the last run's records
-        self.scenario_file = self.out / "scenario.toml"
-        self.scenario_file.write_text(scenario_toml(scenario))
+        folder = RunFolder.prepare(
+            self.out, scenario, signing=signing and autopilot in ("sim", "ardupilot")
+        )
+        self.files = folder.files
+        self.scenario_file = folder.scenario_file
         self.sim_port = 0
         self.offboard_port = 0
         self.gcs_port = 0  # udt-autopilot's GCS link sends there (0 before it starts)
@@ -252,25 +282,11 @@ class Stack:
         self.gcs_url = gcs
         #: the companion's motion-capture port (the plant sends the pose there), 0 = no mocap
         self.mocap_port = free_port(socket.SOCK_DGRAM) if scenario.sensors.mocap_rate_hz > 0 else 0
-        #: MAVLink 2 signing (on unless signing=False) where the autopilot supports it: a key
-        #: made for this run and kept in its folder (owner-only), given to udt-autopilot on its
-        #: command line and to ArduPilot by the companion (SETUP_SIGNING); the PX4 build here
-        #: has no signing (README)
-        self.signing_key: Path | None = None
-        self.signing_passphrase: Path | None = None
-        if signing and autopilot in ("sim", "ardupilot"):
-            # the key is SHA-256 of a passphrase, as MAVProxy's `signing key PASSPHRASE` and
-            # QGroundControl make it: a ground station given the passphrase signs with it
-            passphrase = secrets.token_urlsafe(24)
-            self.signing_key = self.out / "signing.key"
-            self.signing_passphrase = self.out / "signing.passphrase"
-            for path, text in (
-                (self.signing_key, hashlib.sha256(passphrase.encode()).hexdigest()),
-                (self.signing_passphrase, passphrase),
-            ):
-                fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-                with os.fdopen(fd, "w") as kf:
-                    kf.write(text + "\n")
+        #: MAVLink 2 signing (on unless signing=False) where the autopilot supports it: given
+        #: to udt-autopilot on its command line and to ArduPilot by the companion
+        #: (SETUP_SIGNING); the PX4 build here has no signing (README)
+        self.signing_key = folder.signing_key
+        self.signing_passphrase = folder.signing_passphrase
         #: PX4 (in full lockstep, or paced: asked for more speed than the machine has, a paced
         #: run is an unpaced one): the plant also keeps within two control periods of the
         #: the companion's clock to the plant (sim/companion_gate.py): with PX4 the plant is
@@ -703,6 +719,9 @@ class RunOptions:
     progress: Callable[[str], None] | None = None  # the phase and rate lines
     during: Callable[[Stack], None] | None = None  # called with the live stack at every pump
     offboard_via: Callable[[int], int] | None = None  # the companion's port -> a proxy's port
+    #: the three programs in this interpreter over in-memory links (udt_sitl.harness.inprocess):
+    #: the exact lockstep's records, without three processes' start-up and wake-ups
+    in_process: bool = False
 
     def __post_init__(self) -> None:
         if self.autopilot not in AUTOPILOTS:
@@ -713,6 +732,11 @@ class RunOptions:
             )
         if self.until not in UNTIL:
             raise LaunchError(f"unsupported until {self.until!r}: {' or '.join(UNTIL)}")
+        if self.in_process and (self.autopilot != "sim" or self.realtime):
+            raise LaunchError(
+                "--in-process runs the simulated autopilot in full lockstep: not with "
+                "--autopilot px4 / ardupilot or --realtime"
+            )
         if not (SPEED_RANGE[0] <= self.speed <= SPEED_RANGE[1]):
             raise ScenarioError(
                 "--speed", self.speed, f"valid range is [{SPEED_RANGE[0]:g}, {SPEED_RANGE[1]:g}]"
@@ -731,6 +755,7 @@ class RunOptions:
             spawn=args.spawn,
             signing=not args.no_signing,
             gcs=args.gcs,
+            in_process=args.in_process,
             echo=(lambda line: print(line, file=sys.stderr)) if args.verbose else None,
             progress=lambda line: print(f"udt-sitl: {line}", file=sys.stderr, flush=True),
         )
@@ -764,7 +789,61 @@ def run(
         )
     out = Path(out_dir)
     with claim_run_folder(out):  # refused with one line when it is in use or not writable
+        if opts.in_process:
+            return _run_in_process(scenario, out, pose, t_wall0, opts)
         return _Session(scenario, out, pose, t_wall0, opts).run()
+
+
+def _run_in_process(
+    scenario: Scenario, out: Path, pose: model.Pose, t_wall0: float, opts: RunOptions
+) -> RunResult:
+    """``run`` with the three programs in this interpreter (udt_sitl.harness.inprocess), in the
+    exact lockstep; the records are read back and recorded once the run has ended."""
+    from udt_sitl.harness.inprocess import run_in_process
+
+    if scenario.autopilot.companion_pipeline:  # the exact lockstep, as Stack makes it
+        scenario = scenario.override({"autopilot.companion_pipeline": False})
+    folder = RunFolder.prepare(out, scenario, signing=opts.signing)
+    if opts.progress is not None:
+        opts.progress("in process: the plant, udt-autopilot and the companion in this interpreter")
+    ran = run_in_process(
+        folder.scenario_file, folder.files, out / "companion.json", folder.signing_key
+    )
+    wall = time.monotonic() - t_wall0
+    if opts.echo is not None:
+        for name, lines in ran.lines.items():
+            for line in lines:
+                opts.echo(f"[{name}] {line}")
+    records = [r for f in folder.files.values() for r in Tail(f).read()]
+    rrd = out / "recording.rrd"
+    if opts.record:
+        from udt_sitl.harness.recorder import Recorder
+
+        recorder = Recorder(rrd, scenario, spawn=opts.spawn)
+        recorder.add(records)
+        recorder.close()
+    codes = ran.returncodes
+    summary = summarize(
+        records,
+        scenario,
+        wall_time_s=wall,
+        recording=str(rrd) if opts.record else "",
+        mission_exit_ok=codes.get("companion") == 0,
+    )
+    running = wall - (ran.t_loop0 - t_wall0)
+    summary["wall_startup_s"] = ran.t_loop0 - t_wall0
+    summary["rtf_running"] = summary["sim_time_s"] / running if running > 0 else float("nan")
+    summary["returncodes"] = codes
+    summary["why_not_ok"] = (
+        [] if summary["mission_ok"] else why_not_ok_of(scenario, out, ran.lines, codes, summary)
+    )
+    summary["lockstep"] = "exact"
+    summary["in_process"] = True
+    summary["signed"] = folder.signing_key is not None
+    summary["cpus"] = {}
+    summary["force_model_n"] = float(pose.force_n)
+    (out / "summary.json").write_text(json.dumps(json_safe(summary), indent=2) + "\n")
+    return RunResult(summary, codes, out, ran.lines)
 
 
 class _Session:
@@ -937,6 +1016,7 @@ class _Session:
         summary["returncodes"] = codes
         summary["why_not_ok"] = [] if summary["mission_ok"] else why_not_ok(stack, codes, summary)
         summary["lockstep"] = "realtime" if opts.realtime else stack.lockstep
+        summary["in_process"] = False
         summary["signed"] = stack.signing_key is not None
         summary["cpus"] = stack.cpus
         summary["force_model_n"] = float(self.pose.force_n)
@@ -1052,6 +1132,13 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
         "to 14550 + N",
     )
     p.add_argument(
+        "--in-process",
+        action="store_true",
+        help="the plant, the simulated autopilot and the companion in this one interpreter, "
+        "over in-memory links carrying the same MAVLink bytes: the records of --lockstep exact, "
+        "faster",
+    )
+    p.add_argument(
         "--no-signing",
         action="store_true",
         help="no MAVLink 2 signing on the companion <-> simulated autopilot link (on by default, "
@@ -1107,23 +1194,35 @@ def why_not_ok(stack: Stack, codes: dict[str, int | None], summary: dict[str, An
     """What ended a failed run, in the programs' own words: the companion's abort reason,
     the sim-time limit if the run reached it, and for each program that exited non-zero its
     last 'stopped:' line (or its last line)."""
+    lines = {name: prog.lines for name, prog in stack.programs.items()}
+    return why_not_ok_of(stack.scenario, stack.out, lines, codes, summary)
+
+
+def why_not_ok_of(
+    scenario: Scenario,
+    out_dir: Path,
+    lines: dict[str, list[str]],
+    codes: dict[str, int | None],
+    summary: dict[str, Any],
+) -> list[str]:
+    """``why_not_ok`` of a run folder and what each program printed."""
     out: list[str] = []
-    limit = stack.scenario.run.duration_s
+    limit = scenario.run.duration_s
     if summary.get("final_phase") != "DONE" and summary.get("sim_time_s", 0.0) >= limit - 1e-6:
         out.append(
             f"the run reached its sim-time limit (run.duration_s = {limit:g} s, --duration) "
             f"in phase {summary.get('final_phase')}"
         )
     with contextlib.suppress(OSError, ValueError):
-        comp = json.loads((stack.out / "companion.json").read_text())
+        comp = json.loads((out_dir / "companion.json").read_text())
         if comp.get("aborted"):
             out.append(f"companion aborted: {comp.get('abort_reason', '')}")
-    for name, prog in stack.programs.items():
+    for name, said_all in lines.items():
         rc = codes.get(name)
         if rc in (0, None):
             continue
-        said = [ln for ln in prog.lines if "stopped:" in ln or "error" in ln.lower()]
-        last = (said or prog.lines or ["(no output)"])[-1].strip()
+        said = [ln for ln in said_all if "stopped:" in ln or "error" in ln.lower()]
+        last = (said or said_all or ["(no output)"])[-1].strip()
         how = f"killed by signal {-rc}" if rc < 0 else f"exited {rc}"
         out.append(f"{name} {how}: {last}")
     return out
