@@ -4,6 +4,10 @@ and the plant alone, measured in the same invocation (issue 6, "Speed").
 
     .venv/bin/python tools/bench_stack.py [--case 3] [--duration S] [--no-record] [--json]
                                           [--lockstep pipelined|exact] [--no-pin]
+                                          [--in-process]
+
+With --in-process the three programs run in this interpreter (``udt-sitl run --in-process``),
+pinned with the plant alone to one CPU: stack.rtf is then start to end on one CPU.
 
 Reported:
 - stack.rtf: sim time / wall time of the whole three-process run, start to end, and once sim
@@ -141,6 +145,28 @@ def stack(
     }
 
 
+def in_process(case: int, duration: float | None, record: bool, out: Path) -> dict[str, Any]:
+    from udt_sitl.harness.launcher import apply_overrides, run
+
+    s = apply_overrides(load_case(case), duration_s=duration)
+    cpu0 = time.process_time()
+    sm = run(s, out, record=record, in_process=True).summary
+    cpu = time.process_time() - cpu0
+    sim_s = sm["sim_time_s"]
+    return {
+        "sim_time_s": sim_s,
+        "wall_time_s": sm["wall_time_s"],
+        "rtf": sm["rtf"],
+        "rtf_running": sm["rtf_running"],
+        "wall_startup_s": sm["wall_startup_s"],
+        "mission_ok": sm["mission_ok"],
+        "cpu_s": {"in_process": cpu},
+        "program_rtf": {"in_process": sim_s / cpu if cpu > 0 else None},
+        "cpu_running_us_per_tick": {},
+        "ticks": round(sim_s * s.sensors.imu_rate_hz),
+    }
+
+
 def main() -> int:
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -152,8 +178,15 @@ def main() -> int:
     p.add_argument("--json", action="store_true")
     p.add_argument("--lockstep", choices=("pipelined", "exact"), default="pipelined")
     p.add_argument("--no-pin", action="store_true", help="programs not pinned to CPUs")
+    p.add_argument("--in-process", action="store_true", help="udt-sitl run --in-process, one CPU")
     a = p.parse_args()
-    st = stack(a.case, a.duration, not a.no_record, Path(a.out), a.lockstep, not a.no_pin)
+    if a.in_process:
+        if hasattr(os, "sched_setaffinity"):
+            os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+        st = in_process(a.case, a.duration, not a.no_record, Path(a.out))
+        a.lockstep = "exact, in process, one CPU"
+    else:
+        st = stack(a.case, a.duration, not a.no_record, Path(a.out), a.lockstep, not a.no_pin)
     pl = plant_alone(a.case, max(st["ticks"], 2500))
     result = {
         "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0]},
@@ -176,8 +209,12 @@ def main() -> int:
                 continue
             print(
                 f"  {k:<10} cpu {v:6.2f} s  -> {st['program_rtf'][k]:.1f}x on its own; "
-                f"running {st['cpu_running_us_per_tick'][k]:.0f} us per tick "
-                f"({st['cpu_running_us_per_tick'].get(k + '.sys', 0.0):.0f} in the kernel)"
+                + (
+                    f"running {st['cpu_running_us_per_tick'][k]:.0f} us per tick "
+                    f"({st['cpu_running_us_per_tick'].get(k + '.sys', 0.0):.0f} in the kernel)"
+                    if k in st["cpu_running_us_per_tick"]
+                    else ""
+                )
             )
         print(
             f"plant alone (in process):         {pl['rtf']:.1f}x real time ({pl['us_per_tick']:.0f} us per 4 ms tick)"
