@@ -809,7 +809,6 @@ def _run_in_process(
     ran = run_in_process(
         folder.scenario_file, folder.files, out / "companion.json", folder.signing_key
     )
-    wall = time.monotonic() - t_wall0
     if opts.echo is not None:
         for name, lines in ran.lines.items():
             for line in lines:
@@ -822,6 +821,7 @@ def _run_in_process(
         recorder = Recorder(rrd, scenario, spawn=opts.spawn)
         recorder.add(records)
         recorder.close()
+    wall = time.monotonic() - t_wall0  # the recording included: it is part of the run's cost
     codes = ran.returncodes
     summary = summarize(
         records,
