@@ -21,14 +21,14 @@ Specific force = R^T (a - g); R is taken (normalised linear interpolation of the
 the period's mean force-evaluation time (the forces of step k act at configuration k), which is
 second-order accurate in omega T and exact at constant attitude. This is not "differencing a
 GPS-like velocity": it is the integrator's own velocity, contact impulses included, verified at
-rest ([0, 0, -g] FRD), in free fall (0) and at hover (``tests/unit/test_plant.py``).
+rest ([0, 0, -g] FRD), in free fall (0) and at hover (``tests/unit/sim/test_plant.py``).
 
 Internal substeps (``physics.internal_substeps``, default on; PHYSICS.md "System"). An advance
 of n physics steps is one ``stepSimulation`` call with the engine set to ``fixedTimeStep = n h``,
 ``numSubSteps = n``: Bullet then runs n internal steps of h = 1 / rate_hz, each with its own
 collision detection, contact and joint-motor (servo) solve; gravity and the external forces
 applied before the call act in every internal step and are cleared after the last. Checked
-against n separate calls in ``tests/unit/test_plant_substeps.py``: bit-identical under gravity
+against n separate calls in ``tests/unit/sim/test_plant_substeps.py``: bit-identical under gravity
 and ground contact, exact time for any step count. What changes is the rotor wrench: it is held
 over the advance at the mean of the n per-step values of the first-order lag (same impulse as n
 separate steps: the velocity at the end of a period agrees to ~1e-15 after a collective step,
@@ -691,7 +691,7 @@ class Plant:
         Queried as (A = surface, B = vehicle arm link): PyBullet's contactNormalOnB points from B
         towards A, and normalForce * contactNormalOnB is the force on A, i.e. on the surface.
         The lateral friction pairs have the opposite sense: f1 * dir1 + f2 * dir2 is the force on
-        B, so the surface gets minus that (both checked in ``tests/unit/test_plant_contact.py``:
+        B, so the surface gets minus that (both checked in ``tests/unit/sim/test_plant_contact.py``:
         a tip sliding down a wall drags the wall down).
 
         PyBullet reports a contact force as the last solve's impulse divided by its *call's*
