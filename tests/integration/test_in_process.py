@@ -50,8 +50,16 @@ def test_in_process_is_refused_where_it_cannot_be_the_exact_lockstep(changes: di
 
 def test_cli_in_process_refusal_is_one_line_and_exit_2(tmp_path: Path) -> None:
     p = subprocess.run(
-        [sys.executable, "-m", "udt_sitl.harness.cli", "run", "--in-process", "--realtime"]
-        + ["--out", str(tmp_path / "run")],
+        [
+            sys.executable,
+            "-m",
+            "udt_sitl.harness.cli",
+            "run",
+            "--in-process",
+            "--realtime",
+            "--out",
+            str(tmp_path / "run"),
+        ],
         capture_output=True,
         text=True,
         timeout=60,
