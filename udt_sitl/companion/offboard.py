@@ -982,6 +982,7 @@ def turn(
             clock.report(node.t_us)
     return bool(msgs)
 
+
 def _run(
     node: OffboardNode,
     link: Link,
