@@ -160,9 +160,9 @@ def test_actuator_frame_matches_px4_sim_packer() -> None:
         )
 
 
-def test_sim_side_fast_split_matches_parser() -> None:
-    """The fast frame path gives the same frames as px4_sim.FrameParser, across split reads
-    and with garbage and a corrupted frame in between (those go to the parser and are counted)."""
+def test_sim_side_split_matches_parser() -> None:
+    """The autopilot's reads give the same frames as px4_sim.FrameParser fed the whole stream,
+    across split reads and with garbage and a corrupted frame in between (counted)."""
     from firmware_interface.autopilot.sim_side import SimConnection
 
     pl = SyntheticPlant(load_case(3), seed=4)
