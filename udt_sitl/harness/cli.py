@@ -4,6 +4,8 @@
     udt-sitl model --beta-deg B (--force-n F | --roll-deg P) [--json]
     udt-sitl profiles --out FILE.png
     udt-sitl run (--case N | --scenario FILE) [...]          (see ``udt-sitl run --help``)
+    udt-sitl sweep SPEC.toml [--out DIR] [...]                (see ``udt-sitl sweep --help``)
+    udt-sitl sweep-report DIR
     udt-sitl demo                                              (what ``make demo`` runs)
 
 Exit status 2 with one line on stderr for a request the model refuses or a bad scenario value.
@@ -78,6 +80,18 @@ def cmd_run(args: argparse.Namespace) -> int:
     return run_from_args(args)
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from udt_sitl.harness.sweep import sweep_from_args
+
+    return sweep_from_args(args)
+
+
+def cmd_sweep_report(args: argparse.Namespace) -> int:
+    from udt_sitl.harness.sweep_report import report_from_args
+
+    return report_from_args(args)
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from udt_sitl.harness.launcher import demo
 
@@ -114,6 +128,15 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="plant + autopilot + companion on loopback for one scenario")
     add_run_arguments(r)
     r.set_defaults(func=cmd_run)
+
+    from udt_sitl.harness.sweep_args import add_report_arguments, add_sweep_arguments
+
+    sw = sub.add_parser("sweep", help="many runs of one scenario over axes (README Sweeps)")
+    add_sweep_arguments(sw)
+    sw.set_defaults(func=cmd_sweep)
+    sr = sub.add_parser("sweep-report", help="PNGs and report.md of a sweep folder")
+    add_report_arguments(sr)
+    sr.set_defaults(func=cmd_sweep_report)
 
     d = sub.add_parser("demo", help="the main job (make demo)")
     d.add_argument("--out", default="runs/demo", help="run folder")
