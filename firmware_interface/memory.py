@@ -68,6 +68,8 @@ class MemorySocket:
     """A non-blocking socket over an ``End``: ``recv`` of an empty inbox (after ``on_empty``)
     raises BlockingIOError, and returns b"" once the peer has closed and all was read."""
 
+    bounded = True  # a read returns at once (after the peer's turn): waits loop on it
+
     def __init__(self, end: End, address: tuple[str, int] = ("mem", 0)) -> None:
         self.end = end
         self.address = address

@@ -27,7 +27,7 @@ import struct
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, TextIO
+from typing import Protocol, TextIO
 
 from pymavlink.dialects.v20 import common as _mav
 
@@ -398,6 +398,64 @@ def _set_rcvtimeo(sock: socket.socket, timeout_s: float) -> bool:
     return True
 
 
+class Px4Conn(Protocol):
+    """What the plant's PX4 link needs of a connection: ``recv`` returns what arrived, raises
+    TimeoutError / BlockingIOError when a ``bounded`` read found nothing, b"" once closed."""
+
+    bounded: bool
+
+    def sendall(self, data: bytes) -> None: ...
+    def recv(self, bufsize: int) -> bytes: ...
+    def readable(self, timeout_s: float) -> bool: ...
+    def close(self) -> None: ...
+
+
+class SocketConn:
+    """The plant's end of the PX4 simulator link on a connected TCP socket: blocking, with
+    TCP_NODELAY; its reads bounded by SO_RCVTIMEO (``bounded``) where the platform has it, one
+    syscall a tick, else the lockstep wait bounds them with ``readable``."""
+
+    def __init__(self, sock: socket.socket, timeout_s: float) -> None:
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        sock.settimeout(None)  # blocking: no poll() before each send and recv
+        self.sock = sock
+        self.bounded = _set_rcvtimeo(sock, timeout_s)
+        self.sendall = sock.sendall
+        self.recv = sock.recv
+
+    def readable(self, timeout_s: float) -> bool:
+        ready, _, _ = select.select([self.sock], [], [], timeout_s)
+        return bool(ready)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class Px4Listener:
+    """The PX4 simulator protocol's TCP server (PROTOCOLS.md section 1: the simulator listens on
+    4560 + N, PX4 connects): one autopilot connection, handed to ``Px4Bridge.attach``."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 4560) -> None:
+        srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        srv.bind((host, port))
+        srv.listen(1)
+        self.sock = srv
+        self.host = host
+        self.port = int(srv.getsockname()[1])
+
+    def accept(self, lockstep_timeout_s: float, timeout_s: float | None = None) -> SocketConn:
+        self.sock.settimeout(timeout_s)
+        try:
+            conn, _addr = self.sock.accept()
+        except TimeoutError:
+            raise BridgeError(f"no autopilot connected within {timeout_s} s") from None
+        return SocketConn(conn, lockstep_timeout_s)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
 def _i16(x: float) -> int:
     return max(-32768, min(32767, round(x)))
 
@@ -422,16 +480,12 @@ class Px4Bridge:
         plant: Plant,
         pacer: Pacer,
         *,
-        host: str = "127.0.0.1",
-        port: int = 4560,
         timeout_s: float = 2.0,
         hooks: tuple[Hook, ...] = (),
         pipeline: bool = False,
     ) -> None:
         self.plant = plant
         self.pacer = pacer
-        self.host = host
-        self.port = port
         self.timeout_s = timeout_s
         self.hooks = hooks
         #: Pipelined lockstep (docs/INTERFACES.md): step t_k -> t_k+1 with the answer to the
@@ -444,10 +498,7 @@ class Px4Bridge:
         self.encoder = Px4Encoder(plant, self.packer)
         self.parser = FrameParser()
         self.counters = Px4Counters()
-        self._server: socket.socket | None = None
-        self._conn: socket.socket | None = None
-        self._rcvtimeo = False
-        self._readable: Callable[[float], bool] = self._select
+        self._conn: Px4Conn | None = None
         self._lockstep = False
         self._answered = False
         self._first_sent_us = -1
@@ -481,45 +532,16 @@ class Px4Bridge:
             f"unknown_msgid={p.unknown_msgid}"
         )
 
-    def listen(self) -> int:
-        srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        srv.bind((self.host, self.port))
-        srv.listen(1)
-        self._server = srv
-        self.port = srv.getsockname()[1]
-        return self.port
-
-    def accept(self, timeout_s: float | None = None) -> None:
-        assert self._server is not None, "listen() first"
-        self._server.settimeout(timeout_s)
-        try:
-            conn, _addr = self._server.accept()
-        except TimeoutError:
-            raise BridgeError(f"no autopilot connected within {timeout_s} s") from None
-        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        conn.settimeout(None)  # blocking: no poll() before each send and recv
-        # without SO_RCVTIMEO (another struct timeval layout) the waits fall back to select()
-        self._rcvtimeo = _set_rcvtimeo(conn, self.timeout_s)
+    def attach(self, conn: Px4Conn) -> None:
+        """Serve the autopilot connected through ``conn``: a ``SocketConn`` from
+        ``Px4Listener.accept``, or an in-process ``firmware_interface.memory.MemorySocket``
+        whose reads step the autopilot."""
         self._conn = conn
-
-    def attach(self, conn: Any) -> None:
-        """Serve an autopilot already connected through ``conn``: a socket, or an in-process
-        ``firmware_interface.memory.MemorySocket`` whose reads step the autopilot."""
-        self._conn = conn
-        self._rcvtimeo = True  # its recv returns at once: the lockstep wait loops on it
-        self._readable = conn.readable
-
-    def _select(self, timeout_s: float) -> bool:
-        assert self._conn is not None
-        ready, _, _ = select.select([self._conn], [], [], timeout_s)
-        return bool(ready)
 
     def close(self) -> None:
-        for s in (self._conn, self._server):
-            if s is not None:
-                s.close()
-        self._conn = self._server = None
+        if self._conn is not None:
+            self._conn.close()
+        self._conn = None
 
     # ---- the loop ----
     def run(self, duration_s: float) -> None:
@@ -587,7 +609,7 @@ class Px4Bridge:
         """
         conn = self._conn
         assert conn is not None
-        if timeout_s is not None and not self._readable(max(0.0, timeout_s)):
+        if timeout_s is not None and not conn.readable(max(0.0, timeout_s)):
             return False
         try:
             data = conn.recv(1 << 16)
@@ -619,9 +641,11 @@ class Px4Bridge:
             self._receive(remaining)
 
     def _wait_answer(self) -> None:
+        conn = self._conn
+        assert conn is not None
         deadline = wall_s() + self.timeout_s
         while True:
-            self._receive(None if self._rcvtimeo else max(0.0, deadline - wall_s()))
+            self._receive(None if conn.bounded else max(0.0, deadline - wall_s()))
             if self._answered:
                 return
             # the wall clock is read only when a read ended without the answer (rare)

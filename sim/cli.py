@@ -122,6 +122,7 @@ def main(argv: list[str] | None = None) -> int:
         BridgeError,
         LockstepTimeoutError,
         Px4Bridge,
+        Px4Listener,
         StatusPrinter,
         TruthRecorder,
     )
@@ -171,15 +172,16 @@ def main(argv: list[str] | None = None) -> int:
             bridge = Px4Bridge(
                 plant,
                 pacer,
-                host=args.host,
-                port=port,
                 timeout_s=run.lockstep_timeout_s,
                 hooks=tuple(hooks),
                 pipeline=args.pipeline,
             )
-            port = bridge.listen()
-            print(f"udt-sim: listening on tcp:{args.host}:{port} (px4)", flush=True)
-            bridge.accept()
+            listener = Px4Listener(args.host, port)
+            print(f"udt-sim: listening on tcp:{args.host}:{listener.port} (px4)", flush=True)
+            try:
+                bridge.attach(listener.accept(run.lockstep_timeout_s))
+            finally:
+                listener.close()  # one autopilot: no one else may connect
         else:
             port = run.json_port if args.port is None else args.port
 
