@@ -880,6 +880,7 @@ def sweep(spec: Spec, out: Path, opts: SweepOptions, spec_text: str = "") -> Swe
 def sweep_from_args(args: Any) -> int:
     """``udt-sitl sweep``: exit 0 when every run has its row (failed runs are rows too),
     2 for a bad spec (one line, before any run), 130 when interrupted."""
+    out = Path(args.out or f"runs/sweep-{Path(args.spec).stem}")
     try:
         spec = load_spec(args.spec)
         text = Path(args.spec).read_text(encoding="utf-8")
@@ -889,7 +890,6 @@ def sweep_from_args(args: Any) -> int:
             raise SpecError(f"--run-timeout {args.run_timeout}: must be above 0 s")
         if args.scheduler is not None and not re.match(r"^(tcp|tls|inproc|ucx)://", args.scheduler):
             raise SpecError(f"--scheduler {args.scheduler!r}: expected tcp://HOST:PORT")
-        out = Path(args.out or f"runs/sweep-{Path(args.spec).stem}")
         tty = sys.stderr.isatty()
 
         def progress(line: str) -> None:
