@@ -6,8 +6,8 @@ the projection to 1000 runs.
 
     .venv/bin/python tools/bench_sweep.py [--runs 8] [--workers N] [--only local|dask] [--json]
 
-Each run is what ``udt-sitl sweep`` runs (sweep.run_one: today three processes in the exact
-lockstep, no recording). The clock is the whole sweep's, pool start-up included.
+Each run is what ``udt-sitl sweep`` runs (sweep.run_one: the in-process stack in the
+worker, exact lockstep, no recording). The clock is the whole sweep's, pool start-up included.
 """
 
 from __future__ import annotations

@@ -436,9 +436,10 @@ def run_one(
     try:
         opts = RunOptions(
             record=record,
-            lockstep="exact",  # its records are deterministic: same seed, same numbers
+            # the three programs in this worker, in the exact lockstep: deterministic (same
+            # seed, same numbers) and without three processes' start-up per run
+            in_process=True,
             progress=None,
-            pin_cpus=False,  # parallel runs would all pin their plants to the same CPU
             wall_timeout_s=timeout_s,
         )
         res = run(scenario, folder, opts)
