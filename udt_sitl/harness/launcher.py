@@ -839,6 +839,7 @@ def _run_in_process(
     )
     summary["lockstep"] = "exact"
     summary["in_process"] = True
+    summary["sitl_instance"] = None
     summary["signed"] = folder.signing_key is not None
     summary["cpus"] = {}
     summary["force_model_n"] = float(pose.force_n)
@@ -1017,6 +1018,8 @@ class _Session:
         summary["why_not_ok"] = [] if summary["mission_ok"] else why_not_ok(stack, codes, summary)
         summary["lockstep"] = "realtime" if opts.realtime else stack.lockstep
         summary["in_process"] = False
+        # the real SITL's instance (PX4 -i N, ArduPilot -I N: its ports), None for udt-autopilot
+        summary["sitl_instance"] = stack.sitl.instance if stack.sitl is not None else None
         summary["signed"] = stack.signing_key is not None
         summary["cpus"] = stack.cpus
         summary["force_model_n"] = float(self.pose.force_n)

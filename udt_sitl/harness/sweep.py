@@ -424,7 +424,12 @@ def default_timeout_s(s: Scenario) -> float:
 
 
 def run_one(
-    scenario: Scenario, timeout_s: float, keep_dir: str | None = None, record: bool = False
+    scenario: Scenario,
+    timeout_s: float,
+    keep_dir: str | None = None,
+    record: bool = False,
+    autopilot: str = "sim",
+    speed: float | None = None,
 ) -> dict[str, Any]:
     """One run of a sweep, wherever the executor runs it: the summary (strict JSON values)
     or the error text, and the wall time. The one call of the launcher's ``run``."""
@@ -434,14 +439,25 @@ def run_one(
     t0 = time.monotonic()
     folder = Path(keep_dir) if keep_dir else Path(tempfile.mkdtemp(prefix="udt-sweep-"))
     try:
-        opts = RunOptions(
-            record=record,
+        if autopilot == "sim":
             # the three programs in this worker, in the exact lockstep: deterministic (same
             # seed, same numbers) and without three processes' start-up per run
-            in_process=True,
-            progress=None,
-            wall_timeout_s=timeout_s,
-        )
+            opts = RunOptions(
+                record=record, in_process=True, progress=None, wall_timeout_s=timeout_s
+            )
+        else:
+            # a real SITL build: its own processes, on the lowest free instance (each parallel
+            # run claims its own: udt_sitl.harness.sitl.claim_instance); ArduPilot is paced at
+            # --speed (it has no lockstep), PX4 runs in its lockstep unless --speed paces it
+            paced = autopilot == "ardupilot" or speed is not None
+            opts = RunOptions(
+                autopilot=autopilot,
+                record=record,
+                realtime=paced,
+                speed=speed if speed is not None else 1.0,
+                progress=None,
+                wall_timeout_s=timeout_s,
+            )
         res = run(scenario, folder, opts)
         return {"summary": json_safe(res.summary), "error": "", "wall_s": time.monotonic() - t0}
     except Exception as exc:
@@ -725,6 +741,8 @@ class SweepOptions:
     keep_runs: bool = False  # per-run folders in DIR/runs/
     record: bool = False  # a Rerun recording in each kept folder
     retry_errors: bool = False  # on resume, redo the runs whose row is an error
+    autopilot: str = "sim"  # or px4 / ardupilot: the real SITL builds (PX4_SITL_BIN, ...)
+    speed: float | None = None  # real-time factor of a paced real-firmware run
     progress: Callable[[str], None] | None = None
     #: what runs one job (a module-level function, so that worker processes and Dask workers
     #: import it by name): run_one; tests give stand-ins
@@ -744,9 +762,10 @@ def cpu_count() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
-def _claim_dir(out: Path, spec: Spec, spec_text: str) -> None:
+def _claim_dir(out: Path, spec: Spec, spec_text: str, firmware: str = "sim") -> None:
     meta = out / "sweep.json"
-    digest = spec.digest()
+    # a sweep on real firmware is another sweep than the same spec on udt-autopilot
+    digest = spec.digest() if firmware == "sim" else f"{spec.digest()}+{firmware}"
     if meta.is_file():
         try:
             old = json.loads(meta.read_text()).get("spec_hash")
@@ -763,6 +782,7 @@ def _claim_dir(out: Path, spec: Spec, spec_text: str) -> None:
     out.mkdir(parents=True, exist_ok=True)
     doc = {
         "spec_hash": digest,
+        "autopilot": firmware,
         "spec": spec_text,
         "base": to_dict(spec.base),
         "axes": spec.axes,
@@ -785,7 +805,8 @@ def _fmt_s(s: float) -> str:
 def sweep(spec: Spec, out: Path, opts: SweepOptions, spec_text: str = "") -> SweepResult:
     """Run every job of ``spec`` not yet finished in ``out``, one row file each, then merge."""
     out = Path(out)
-    _claim_dir(out, spec, spec_text)
+    firmware = opts.autopilot if opts.speed is None else f"{opts.autopilot}@{opts.speed:g}x"
+    _claim_dir(out, spec, spec_text, firmware)
     rows_dir = out / "rows"
     jobs = plan(spec)
     done = finished(rows_dir, jobs, opts.retry_errors)
@@ -852,6 +873,8 @@ def sweep(spec: Spec, out: Path, opts: SweepOptions, spec_text: str = "") -> Swe
                     timeout,
                     keep,
                     opts.record and opts.keep_runs,
+                    opts.autopilot,
+                    opts.speed,
                 )
                 running[j.index] = (j, timeout)
                 started[j.index] = time.monotonic()
@@ -887,6 +910,13 @@ def sweep_from_args(args: Any) -> int:
         text = Path(args.spec).read_text(encoding="utf-8")
         if args.workers is not None and args.workers < 1:
             raise SpecError(f"--workers {args.workers}: at least 1")
+        if args.speed is not None and not 0.01 <= args.speed <= 1000:
+            raise SpecError(f"--speed {args.speed}: valid range is [0.01, 1000]")
+        if args.autopilot != "sim" and args.scheduler is not None:
+            raise SpecError(
+                f"--autopilot {args.autopilot} runs the firmware on this machine: not with "
+                "--scheduler"
+            )
         if args.run_timeout is not None and not args.run_timeout > 0:
             raise SpecError(f"--run-timeout {args.run_timeout}: must be above 0 s")
         if args.scheduler is not None and not re.match(r"^(tcp|tls|inproc|ucx)://", args.scheduler):
@@ -908,6 +938,8 @@ def sweep_from_args(args: Any) -> int:
             keep_runs=args.keep_runs or args.record,
             record=args.record,
             retry_errors=args.retry_errors,
+            autopilot=args.autopilot,
+            speed=args.speed,
             progress=progress,
         )
         res = sweep(spec, out, opts, text)

@@ -37,6 +37,20 @@ def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
         "--record", action="store_true", help="a Rerun recording in each kept run folder"
     )
     p.add_argument(
+        "--autopilot",
+        choices=("sim", "px4", "ardupilot"),
+        default="sim",
+        help="the simulated autopilot in process (default), or real SITL builds via "
+        "PX4_SITL_BIN / ARDUPILOT_SITL_BIN, each run on its own instance",
+    )
+    p.add_argument(
+        "--speed",
+        type=float,
+        default=None,
+        help="real-time factor of a real-firmware run (ArduPilot is always paced, default 1; "
+        "PX4 runs in its lockstep unless given)",
+    )
+    p.add_argument(
         "--retry-errors",
         action="store_true",
         help="on resume, run again the runs whose row has status error",

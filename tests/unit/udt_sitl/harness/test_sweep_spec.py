@@ -276,7 +276,7 @@ def test_bad_spec_exits_2_with_one_line_before_anything(
 
 
 def quick_runner(
-    scenario: Any, timeout_s: float, keep_dir: str | None, record: bool
+    scenario: Any, timeout_s: float, keep_dir: str | None, record: bool, *firmware: Any
 ) -> dict[str, Any]:
     if scenario.run.seed == 2:
         time.sleep(3600)  # a hung run
@@ -290,7 +290,7 @@ def quick_runner(
 
 
 def fine_runner(
-    scenario: Any, timeout_s: float, keep_dir: str | None, record: bool
+    scenario: Any, timeout_s: float, keep_dir: str | None, record: bool, *firmware: Any
 ) -> dict[str, Any]:
     return {"summary": fake_summary(), "error": "", "wall_s": 0.01}
 
