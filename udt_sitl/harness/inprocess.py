@@ -30,7 +30,7 @@ from firmware_interface.memory import End, MemorySocket, MemoryTransport, Pipe
 from firmware_interface.scenario import Scenario, load_scenario
 from firmware_interface.signing import SigningConfig, load_key
 from firmware_interface.tap import Tap
-from udt_sitl.companion.mission import plan_mission
+from udt_sitl.companion.mission import Phase, plan_mission
 from udt_sitl.companion.offboard import OffboardNode, finish, turn
 
 __all__ = ["InProcessRun", "run_in_process"]
@@ -172,8 +172,6 @@ class _Companion:
                 self.clock,
                 str(self.summary_out),
             )
-        from udt_sitl.companion.mission import Phase
-
         return 0 if self.node.mission.phase is Phase.DONE else 1
 
 
