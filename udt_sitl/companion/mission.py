@@ -109,6 +109,9 @@ CONTACT_SAMPLES = 3  # consecutive estimates over the threshold (rejects a singl
 #: in one physics step (m v / dt ~ 100 N for 1 ms), which one IMU sample may catch; a force that
 #: lasts 60 ms is a real over-force.
 FORCE_LIMIT_SAMPLES = 3
+#: The set force must leave this share of mission.force_limit_n free: the estimate's noise and
+#: the force loop's settle overshoot ride on f_E^d, and 3 samples over the limit abort the run.
+FORCE_LIMIT_HEADROOM = 0.9
 CONTACT_LOST_US = 500_000  # below half the threshold this long in INTERACT / HOLD = lost
 SLIDE_LIMIT_M = 0.25  # INTERACT / HOLD: the body this far from where contact began = slid off
 SETTLE_US = 1_000_000  # INTERACT -> HOLD once the force error stayed small this long
@@ -229,6 +232,12 @@ def plan_mission(s: Scenario) -> MissionPlan:
         pose = model.pose_for_roll(beta, math.radians(m.roll_deg), g_t, t_max)
     else:
         raise MissionPlanError("the scenario gives neither mission.force_n nor mission.roll_deg")
+    if pose.force_n > FORCE_LIMIT_HEADROOM * m.force_limit_n:
+        raise MissionPlanError(
+            f"the pose needs f_E^d = {pose.force_n:.2f} N, more than "
+            f"{FORCE_LIMIT_HEADROOM:.0%} of mission.force_limit_n = {m.force_limit_n:g} N, the "
+            "abort limit: the settle overshoot would trip it (ask for less force, or raise the limit)"
+        )
     alpha, roll = joint_and_roll(beta, abs(float(pose.roll)))
     a = s.arm
     if not math.radians(a.alpha_min_deg) <= alpha <= math.radians(a.alpha_max_deg):

@@ -88,11 +88,25 @@ def test_no_contact_aborts_and_lands() -> None:
 
 
 def test_force_over_limit_aborts() -> None:
-    s = load_case(3).override({**FRICTIONLESS, "mission.force_limit_n": 1.0})
-    mission, _, log, _ = fly(s)
+    # the estimate goes 2 N past f_E^d once in contact (a jammed tool): over the limit in flight
+    s = load_case(3).override({**FRICTIONLESS, "mission.force_limit_n": 2.0})
+
+    def jam(world: ToyWorld, tel: Telemetry, mission: Mission) -> None:
+        if world.f_e > 0.0:
+            tel.force_n = tel.force_n + 2.0
+
+    mission, _, log, _ = fly(s, hook=jam)
     assert mission.phase is Phase.ABORTED
     assert "over the limit" in mission.abort_reason
     assert "RETREAT" in phases(log)
+
+
+def test_a_set_force_too_close_to_the_abort_limit_is_refused_before_flight() -> None:
+    # case 3 asks for 1.69 N: under 90 % of a 1.8 N limit it is not (1.62 N)
+    s = load_case(3).override({"mission.force_limit_n": 1.8})
+    with pytest.raises(MissionPlanError, match=r"mission.force_limit_n = 1.8 N"):
+        plan_mission(s)
+    plan_mission(load_case(3).override({"mission.force_limit_n": 1.9}))
 
 
 def test_link_lost_aborts() -> None:
