@@ -374,7 +374,6 @@ class Frame(NamedTuple):
 
 
 _PAD = [bytes(k) for k in range(256)]  # zero padding by length (a payload is < 256 bytes)
-_new_tuple = tuple.__new__
 
 
 def _frame_decoder(msgid: int) -> tuple[bytes, Any] | None:
@@ -391,8 +390,7 @@ def _frame_decoder(msgid: int) -> tuple[bytes, Any] | None:
             payload += _PAD[full - mlen]
         elif mlen > full:  # a newer dialect's extensions: not ours
             payload = payload[:full]
-        # tuple.__new__: the named tuple's generated __new__ is a Python-level call
-        return _new_tuple(Frame, (msgid, hd[5], hd[6], payload))
+        return Frame(msgid, hd[5], hd[6], payload)
 
     return CRC_EXTRA[msgid], decode
 
@@ -457,8 +455,7 @@ _ACT_UNPACK = _L_ACT.struct.unpack
 
 def decode_hil_actuator_controls(payload: bytes) -> ActuatorControls:
     v = _ACT_UNPACK(payload)
-    # tuple.__new__ directly: the named tuple's generated __new__ is a Python-level call.
-    return _new_tuple(ActuatorControls, (v[0], v[2:18], v[18], v[1]))
+    return ActuatorControls(v[0], v[2:18], v[18], v[1])
 
 
 class HilSensor(NamedTuple):
@@ -479,6 +476,4 @@ _SENSOR_UNPACK = _L_SENSOR.struct.unpack
 
 def decode_hil_sensor(payload: bytes) -> HilSensor:
     v = _SENSOR_UNPACK(payload)
-    return _new_tuple(
-        HilSensor, (v[0], v[1:4], v[4:7], v[7:10], v[10], v[11], v[12], v[13], v[14], v[15])
-    )
+    return HilSensor(v[0], v[1:4], v[4:7], v[7:10], v[10], v[11], v[12], v[13], v[14], v[15])

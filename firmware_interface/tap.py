@@ -10,7 +10,7 @@ JSON object a line, stamped with sim time in microseconds:
 ``v`` is a number or a list of numbers (a time series or a vector); ``s`` a text (mode, phase);
 any other key is carried as is. The file is flushed once per sim second and at close, so a killed
 process leaves every record up to its last second readable. The recorder
-(``udt_sitl.recorder``) turns the files of all three programs into one Rerun recording on the
+(``udt_sitl.harness.recorder``) turns the files of all three programs into one Rerun recording on the
 ``sim_time`` timeline and computes the run summary from them; files (not datagrams) keep that
 summary exact and the run deterministic.
 """
@@ -18,12 +18,14 @@ summary exact and the run deterministic.
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any
 
 _FLUSH_US = 1_000_000
-_INF = float("inf")
+_NUMBER = frozenset((int, float))  # exact types: a numpy scalar's repr is not JSON
+_isfinite = math.isfinite
 
 
 class Tap:
@@ -63,27 +65,33 @@ class Tap:
     def log_many(self, t_us: int, items: Iterable[tuple[str, float | Sequence[float]]]) -> None:
         """Several numeric records at one time, the same lines as ``log`` (hot loops).
 
-        Finite floats and ints are formatted with ``repr`` (what ``json.dumps`` writes for
-        them) instead of building a dict per record; anything else goes through ``log``.
-        Added for the plant's truth records (13 paths at 50 Hz).
+        Finite floats and ints, alone or in a list or tuple (exact number types), are formatted with
+        ``repr`` (what ``json.dumps`` writes for them) instead of building a dict per record;
+        anything else (NaN, inf, a bool, a numpy scalar) goes through ``log``.
         """
         f = self._f
         if f is None:
             return
         t = int(t_us)
+        head = f'{{"t":{t},"p":"'
         lines: list[str] = []
         for path, value in items:
             tv = type(value)
-            if tv is float or tv is int:
-                # exact types: a numpy scalar is a float subclass whose repr is not JSON
-                if value == value and value not in (_INF, -_INF):
-                    lines.append(f'{{"t":{t},"p":"{path}","v":{value!r}}}\n')
+            if isinstance(value, float):
+                if tv is float and _isfinite(value):
+                    lines.append(f'{head}{path}","v":{value!r}}}\n')
                     continue
-            elif isinstance(value, (list, tuple)) and all(
-                type(x) in (int, float) and x == x and x not in (_INF, -_INF) for x in value
-            ):
-                lines.append(f'{{"t":{t},"p":"{path}","v":[{",".join(map(repr, value))}]}}\n')
+            elif tv is int:
+                lines.append(f'{head}{path}","v":{value!r}}}\n')
                 continue
+            elif isinstance(value, (tuple, list)) and _NUMBER.issuperset(map(type, value)):
+                try:  # a finite sum: every term finite (a huge int overflows: the slow path)
+                    finite = _isfinite(sum(value))
+                except OverflowError:
+                    finite = False
+                if finite:
+                    lines.append(f'{head}{path}","v":[{",".join(map(repr, value))}]}}\n')
+                    continue
             if lines:
                 f.write("".join(lines))
                 self.count += len(lines)
@@ -94,18 +102,6 @@ class Tap:
             self.count += len(lines)
         if t - self._last_flush_us >= _FLUSH_US:
             self._last_flush_us = t
-            f.flush()
-
-    def write_lines(self, t_us: int, lines: str, n: int) -> None:
-        """n complete record lines already formatted as ``log`` would write them (the caller
-        guarantees the format; hot loops with a fixed record layout, e.g. the plant's truth)."""
-        f = self._f
-        if f is None:
-            return
-        f.write(lines)
-        self.count += n
-        if t_us - self._last_flush_us >= _FLUSH_US:
-            self._last_flush_us = t_us
             f.flush()
 
     def text(self, t_us: int, path: str, text: str, **extra: Any) -> None:

@@ -110,20 +110,6 @@ _TRUTH_LAYOUT: tuple[tuple[str, int], ...] = (
 )
 
 
-#: the truth lines from this one on (force_w .. contact_point_w) are the contact block
-_TRUTH_CONTACT_FROM = 9
-
-
-def _truth_template(first: int = 0, end: int = len(_TRUTH_LAYOUT)) -> str:
-    """Truth lines first..end - 1 as one %-template ('@' stands for the time stamp): the bytes
-    ``Tap.log_many`` writes for finite Python floats and ints (``repr`` of each value)."""
-    out = []
-    for path, n in _TRUTH_LAYOUT[first:end]:
-        v = "%r" if n == 0 else "[" + ",".join(["%r"] * n) + "]"
-        out.append(f'{{"t":@,"p":"{path}","v":{v}}}\n')
-    return "".join(out)
-
-
 class TruthRecorder:
     """Writes the ``plant/truth/*`` records of docs/INTERFACES.md at a sim-time rate."""
 
@@ -131,18 +117,6 @@ class TruthRecorder:
         self.tap = tap
         self._period_us = 1e6 / rate_hz
         self._next_us = 0.0
-        # two blocks: the motion lines, and the contact lines, which repeat while there is no
-        # contact (the same zero-force tuples, the last contact point held): formatted once
-        self._template = _truth_template(0, _TRUTH_CONTACT_FROM)
-        self._contact_template = _truth_template(_TRUTH_CONTACT_FROM)
-        # The repr of a finite float or int never contains an "n" ("nan", "inf" and numpy
-        # scalars' "np.float64(...)" do): a formatted block with exactly the template's own
-        # "n"s holds only plain JSON numbers.
-        self._n_count = self._template.count("n")
-        self._n_contact = self._contact_template.count("n")
-        #: the contact block's objects (force_w, force_e, contact point) and count, and its text
-        self._contact_key: tuple[object, object, object, int] | None = None
-        self._contact_text = ""
 
     def reset(self) -> None:
         self._next_us = 0.0
@@ -155,26 +129,6 @@ class TruthRecorder:
         if self._next_us <= t:
             self._next_us = t + self._period_us
         tr = plant.truth
-        # One %-format of all 13 lines instead of 13 records through log_many (a fraction of
-        # its cost, at 50 Hz); anything unusual (NaN, a numpy scalar) takes log_many's path.
-        try:
-            text = self._template % (
-                *tr.pos_w,
-                *tr.vel_w,
-                *tr.acc_w,
-                *tr.quat_w_b,
-                *tr.omega_b,
-                tr.roll_rad,
-                tr.joint_rad,
-                *tr.rotor_omega,
-                tr.thrust_n,
-            )
-        except TypeError:  # a vector of another length: the general path says what is wrong
-            text = ""
-        contact = self._contact_block(tr.force_w, tr.force_e, tr.contact, tr.contact_point_w)
-        if text and contact and text.count("n") == self._n_count:
-            self.tap.write_lines(t, (text + contact).replace("@", str(t)), len(_TRUTH_LAYOUT))
-            return
         values: tuple[float | Sequence[float], ...] = (
             tr.pos_w,
             tr.vel_w,
@@ -193,42 +147,6 @@ class TruthRecorder:
         self.tap.log_many(
             t, ((path, v) for (path, _n), v in zip(_TRUTH_LAYOUT, values, strict=True))
         )
-
-    def _contact_block(
-        self,
-        force_w: Sequence[float],
-        force_e: Sequence[float],
-        contact: int,
-        point_w: Sequence[float],
-    ) -> str:
-        """The contact lines' text ('' if a value needs log_many's path), reused while the
-        plant holds the same tuple objects (immutable: the same objects, the same bytes)."""
-        key = self._contact_key
-        if (
-            key is not None
-            and force_w is key[0]
-            and force_e is key[1]
-            and point_w is key[2]
-            and contact.__class__ is int
-            and contact == key[3]
-        ):
-            return self._contact_text
-        self._contact_key = None
-        try:
-            text = self._contact_template % (*force_w, *force_e, contact, *point_w)
-        except TypeError:
-            return ""
-        if text.count("n") != self._n_contact:
-            return ""
-        if (
-            force_w.__class__ is tuple
-            and force_e.__class__ is tuple
-            and point_w.__class__ is tuple
-            and contact.__class__ is int
-        ):
-            self._contact_key = (force_w, force_e, point_w, contact)
-            self._contact_text = text
-        return text
 
 
 class StatusPrinter:
@@ -674,7 +592,7 @@ class Px4Bridge:
             return
         c = a.controls
         servo = c[self._channel]
-        if not math.isfinite(c[0] + c[1] + c[2] + c[3] + servo):
+        if not (all(map(math.isfinite, c[:4])) and math.isfinite(servo)):
             self.counters.bad_controls += 1
             return
         self.counters.answers += 1

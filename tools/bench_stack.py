@@ -64,12 +64,17 @@ def stack(
     out: Path,
     lockstep: str = "pipelined",
     pin_cpus: bool = True,
+    sets: dict[str, Any] | None = None,
+    idle_pump: bool = True,
+    share_cpu: bool | None = None,
 ) -> dict[str, Any]:
     import psutil
 
     from udt_sitl.harness.launcher import Stack, apply_overrides, run
 
     s = apply_overrides(load_case(case), duration_s=duration)
+    if sets:
+        s = s.override(sets)
     cpu: dict[str, float] = {}
     samples: list[tuple[float, dict[str, float]]] = []  # (wall, cpu so far) per look
     me = psutil.Process()
@@ -117,7 +122,8 @@ def stack(
             during=lambda st: seen.append(st) if not seen else None,
             lockstep=lockstep,
             pin_cpus=pin_cpus,
-            idle_pump=True,
+            idle_pump=idle_pump,
+            share_cpu=share_cpu,
         )
     finally:
         done.set()
@@ -179,14 +185,34 @@ def main() -> int:
     p.add_argument("--lockstep", choices=("pipelined", "exact"), default="pipelined")
     p.add_argument("--no-pin", action="store_true", help="programs not pinned to CPUs")
     p.add_argument("--in-process", action="store_true", help="udt-sitl run --in-process, one CPU")
+    # A/B switches of the whole-process speed tricks (docs/PERFORMANCE.md)
+    p.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="a scenario override"
+    )
+    p.add_argument("--no-idle-pump", action="store_true", help="launcher pump at normal priority")
+    p.add_argument("--no-share-cpu", action="store_true", help="companion without --share-cpu")
     a = p.parse_args()
+    sets = {}
+    for item in a.set:
+        key, _, text = item.partition("=")
+        sets[key] = json.loads(text)  # a JSON value: 0, 1.5, true, "exact"
     if a.in_process:
         if hasattr(os, "sched_setaffinity"):
             os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
         st = in_process(a.case, a.duration, not a.no_record, Path(a.out))
         a.lockstep = "exact, in process, one CPU"
     else:
-        st = stack(a.case, a.duration, not a.no_record, Path(a.out), a.lockstep, not a.no_pin)
+        st = stack(
+            a.case,
+            a.duration,
+            not a.no_record,
+            Path(a.out),
+            a.lockstep,
+            not a.no_pin,
+            sets=sets,
+            idle_pump=not a.no_idle_pump,
+            share_cpu=False if a.no_share_cpu else None,
+        )
     pl = plant_alone(a.case, max(st["ticks"], 2500))
     result = {
         "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0]},

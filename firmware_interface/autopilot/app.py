@@ -14,8 +14,6 @@ and the exit report; control never reads it.
 from __future__ import annotations
 
 import math
-import os
-import select
 import struct
 import sys
 from dataclasses import dataclass
@@ -381,15 +379,13 @@ class Autopilot:
             self.err_n += 1
         tap = self.tap
         if tap.enabled:  # at the truth's rate (HIL_STATE_INTERVAL_US), stamped with its tick
-            t = self.t_us
-            err = (math.degrees(ang), math.sqrt(e2))
-            lines = _tap_lines(_TRUTH_LINES, t, err)
-            if lines is not None:
-                tap.write_lines(t, lines, 2)
-            else:
-                tap.log_many(
-                    t, (("autopilot/est/att_err_deg", err[0]), ("autopilot/est/pos_err_m", err[1]))
-                )
+            tap.log_many(
+                self.t_us,
+                (
+                    ("autopilot/est/att_err_deg", math.degrees(ang)),
+                    ("autopilot/est/pos_err_m", math.sqrt(e2)),
+                ),
+            )
 
     @property
     def last_sensor(self) -> HilSensor | None:
@@ -402,15 +398,15 @@ class Autopilot:
     def tick(self, payload: bytes) -> bool:
         """One HIL_SENSOR: estimate, control, answer. False when it was dropped (counted): a
         time at or before the last one or more than SENSOR_MAX_STEP_US after it, or a
-        non-finite IMU value (the sum of six finite values of sensor size is finite)."""
+        non-finite IMU value."""
         # HIL_SENSOR wire values: time_usec, acc[3], gyro[3], mag[3], abs_pressure,
         # diff_pressure, pressure_alt, temperature, fields_updated, id (unpack_from: a payload
         # longer than this dialect knows gives its fields only)
         v = _SENSOR_UNPACK(payload)
         t = v[0]
         last = self.last_t_us
-        if (last is not None and not 0 < t - last <= SENSOR_MAX_STEP_US) or not math.isfinite(
-            v[1] + v[2] + v[3] + v[4] + v[5] + v[6]
+        if (last is not None and not 0 < t - last <= SENSOR_MAX_STEP_US) or not all(
+            map(math.isfinite, v[1:7])
         ):
             self.sensor_dropped += 1
             return False
@@ -618,23 +614,16 @@ class Autopilot:
         armed = 1 if self.commander.armed else 0
         p0, p1, p2 = pp[0], -pp[1], -pp[2]
         q0, q1, q2, q3 = q[0], q[1], -q[2], -q[3]
-        u = self.thrust_u
-        lines = _tap_lines(
-            _RECORD_LINES, t, (p0, p1, p2, q0, q1, q2, q3, m[0], m[1], m[2], m[3], u), armed
+        tap.log_many(
+            t,
+            (
+                ("autopilot/armed", armed),
+                ("autopilot/est/pos_w", (p0, p1, p2)),
+                ("autopilot/est/quat_w_b", (q0, q1, q2, q3)),
+                ("autopilot/motors", tuple(m)),
+                ("autopilot/thrust_u", self.thrust_u),
+            ),
         )
-        if lines is not None:
-            tap.write_lines(t, lines, 5)
-        else:  # a non-finite value: Tap's general path writes it as json.dumps does
-            tap.log_many(
-                t,
-                (
-                    ("autopilot/armed", armed),
-                    ("autopilot/est/pos_w", (p0, p1, p2)),
-                    ("autopilot/est/quat_w_b", (q0, q1, q2, q3)),
-                    ("autopilot/motors", tuple(m)),
-                    ("autopilot/thrust_u", u),
-                ),
-            )
         if t - self._last_counters_us >= 1_000_000:
             self._log_counters(t)
 
@@ -664,60 +653,15 @@ class Autopilot:
         self.sim = sim
         self.tap.text(0, "autopilot/mode", self.commander.mode.name, why="boot")
 
-    def run(self, sim: SimConnection) -> int:
-        self.start(sim)
-        all_fds = [sim.fileno(), *[s.link.fileno() for s in self.servers]]
-        # In pipelined companion lockstep the onboard link is read only at the wait points (the
-        # HIGHRES_IMU ticks), so what the companion sends takes effect at a sim time that does
-        # not depend on when it arrived: the run stays deterministic.
-        gated = [fd for fd in all_fds if not self.servers or fd != self.servers[0].link.fileno()]
-        by_fd = {s.link.fileno(): s for s in self.servers}
-        polls = self.sim_busy_polls
-        yield_cpu = getattr(os, "sched_yield", _no_yield)
-        from firmware_interface.autopilot.sim_side import SimClosedError
-
-        try:
-            while True:
-                pipelined = self.companion_active and self.companion_pipeline
-                # Pipelined, the next HIL_SENSOR is usually there already (the plant runs a step
-                # ahead): read first, select only when it is not. The other links are looked at
-                # with each HIGHRES_IMU (_after_tick) as well.
-                frames = sim.read() if pipelined else []
-                if not frames and pipelined:
-                    # Busy-poll for it a while: it is due within about one plant step, and a
-                    # sleep in select() costs a wake-up every tick (on a VM an idle vCPU halts,
-                    # and waking it takes an IPI and a VM exit). The sched_yield before each
-                    # read hands the CPU to the companion whenever it has work
-                    # (docs/PERFORMANCE.md, autopilot).
-                    for _ in range(polls):
-                        yield_cpu()
-                        frames = sim.read()
-                        if frames:
-                            break
-                if not frames:
-                    r, _, _ = select.select(gated if pipelined else all_fds, [], [], 1.0)
-                    for fd in r:
-                        srv = by_fd.get(fd)
-                        if srv is not None:
-                            srv.service()
-                    frames = sim.read() if sim.fileno() in r else []
-                if frames:
-                    self._process(frames)
-        except SimClosedError as exc:
-            print(f"udt-autopilot: {exc}; exiting", file=self.out, flush=True)
-        finally:
-            self.close()
-        return 0
-
     def pump(self) -> None:
         """What the plant has sent so far, processed without waiting: the in-process stack
         steps the autopilot with it when the plant waits for an answer."""
         assert self.sim is not None
         frames = self.sim.read()
         if frames:
-            self._process(frames)
+            self.process(frames)
 
-    def _process(self, frames: list[Frame]) -> None:
+    def process(self, frames: list[Frame]) -> None:
         """The frames of one read, tick by tick: a HIL_SENSOR, then the ARM_JOINT of its plant
         packet (relayed in the tick's telemetry datagram rather than waking the companion with
         one of its own a tick later), the telemetry, then the packet's other frames (HIL_GPS,
@@ -850,37 +794,6 @@ class Autopilot:
             s.link.close()
         if self.sim is not None:
             self.sim.close()
-
-
-# The 50 Hz record lines exactly as Tap.log_many writes them (t, then the values: floats with
-# their repr, as json.dumps writes finite floats), formatted in one go for Tap.write_lines.
-_RECORD_LINES = (
-    '{{"t":{0},"p":"autopilot/armed","v":{13}}}\n'
-    '{{"t":{0},"p":"autopilot/est/pos_w","v":[{1},{2},{3}]}}\n'
-    '{{"t":{0},"p":"autopilot/est/quat_w_b","v":[{4},{5},{6},{7}]}}\n'
-    '{{"t":{0},"p":"autopilot/motors","v":[{8},{9},{10},{11}]}}\n'
-    '{{"t":{0},"p":"autopilot/thrust_u","v":{12}}}\n'
-)
-_TRUTH_LINES = (
-    '{{"t":{0},"p":"autopilot/est/att_err_deg","v":{1}}}\n'
-    '{{"t":{0},"p":"autopilot/est/pos_err_m","v":{2}}}\n'
-)
-_float_repr = float.__repr__
-
-
-def _no_yield() -> None:
-    return None
-
-
-def _tap_lines(fmt: str, t: int, values: tuple[float, ...], *ints: int) -> str | None:
-    """fmt filled with t, the floats' reprs and the ints; None when a value is not a finite
-    float (NaN / inf: json.dumps writes those differently, Tap's general path does it)."""
-    if not math.isfinite(sum(values)):  # finite sum: every term finite (inf - inf is NaN)
-        return None
-    try:
-        return fmt.format(t, *map(_float_repr, values), *ints)
-    except TypeError:  # not a float (an int): the general path
-        return None
 
 
 def _inertia_with_arm(sc: Scenario) -> tuple[float, float, float]:

@@ -12,6 +12,7 @@ import signal
 import sys
 
 from firmware_interface.autopilot.app import Autopilot, make_signing
+from firmware_interface.autopilot.loop import serve
 from firmware_interface.autopilot.offboard_api import COMPID, SYSID
 from firmware_interface.autopilot.sim_side import SimConnectError, SimConnection
 from firmware_interface.link import Link, LinkError
@@ -92,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         flush=True,
     )
     try:
-        return pilot.run(sim)
+        return serve(pilot, sim)
     except KeyboardInterrupt:
         return 130
 

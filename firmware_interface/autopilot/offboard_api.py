@@ -143,7 +143,10 @@ Flat = tuple[Any, ...]  # a message's field values in wire order, arrays flatten
 
 
 class _Wire:
-    """One message type's flat-tuple packer, and the pymavlink message of a flat tuple."""
+    """One message type's flat-tuple packer, and the pymavlink message of a flat tuple.
+
+    An unsigned link frames a stream's flat tuple without building a pymavlink object, a part
+    of the autopilot's tick; a signed link frames the message (docs/PERFORMANCE.md)."""
 
     __slots__ = ("cls", "crc_extra", "fields", "msgid", "pack")
 
@@ -681,7 +684,7 @@ class OffboardServer:
                 mav.MAV_ESTIMATOR_TYPE_VIO,
                 mav.MAV_ESTIMATOR_TYPE_UNKNOWN,
             )
-            and math.isfinite(msg.x + msg.y + msg.z)
+            and all(map(math.isfinite, (msg.x, msg.y, msg.z)))
         ):
             self.odometry_fused += 1
             self.ap.on_external_position((msg.x, msg.y, msg.z))

@@ -229,7 +229,7 @@ class DecodePlan:
         build: _Builder = namespace["build"]
         return build
 
-    # Pays: the companion's five-message datagram decodes in ~0.75x the constructor's time.
+    # Pays: it keeps every parse at 2x pymavlink or more (NAMED_VALUE_FLOAT: 2.4x, 2.0x without).
     def _fast_builder(self, slow: _Builder) -> _Builder | None:
         cls = self.cls
         # The constructor's per-message attributes (the rest are class attributes of

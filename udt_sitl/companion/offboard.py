@@ -394,7 +394,7 @@ class OffboardNode:
         if self.imu_count and t_us - self.t_us > IMU_MAX_STEP_US and not self._resync(t_us):
             return  # a forward jump (a forged sample) is not the autopilot's clock
         acc, gyr = self.d.imu(msg)
-        if not math.isfinite(acc[0] + acc[1] + acc[2] + gyr[0] + gyr[1] + gyr[2]):
+        if not (all(map(math.isfinite, acc)) and all(map(math.isfinite, gyr))):
             self.imu_nonfinite += 1
             return  # the observer and the clock must not take it
         self.imu_count += 1
@@ -553,8 +553,9 @@ class OffboardNode:
         frames (PX4 and ArduPilot parse every frame of a datagram), which keeps the setpoint
         last and costs one sendto instead of three to five per step. An item is a pymavlink
         message (``Link.encode``) or (msgid, crc_extra, payload) of a message packed by the
-        dialect, framed here as ``Link.encode`` frames it (the same bytes, tested); a signed
-        link frames everything through ``Link.encode``."""
+        dialect, framed here as ``Link.encode`` frames it (the same bytes, tested): no
+        pymavlink object per step on an unsigned link; a signed link frames everything through
+        ``Link.encode``."""
         link = self.link
         mav = link.mav
         signed = mav.signing.sign_outgoing
@@ -610,13 +611,9 @@ class OffboardNode:
             self.hold["hybrid"].append(fh)
         if not tap.enabled:
             return
-        # One formatted write per step: the lines log_many writes for these eight records
-        # (repr of each float, what json.dumps writes), when every value is finite; otherwise
-        # log_many (NaN / inf go through json there): eight log calls cost far more.
         des, thr, thn = float(sp.force_des_n), float(sp.thrust_n), float(sp.thrust_norm)
         roll, alpha = float(sp.roll_rad), float(sp.alpha_rad)
         fe = self.est.force_e_floats if self.est is not None else None
-        fe_sum = (fe[0] + fe[1] + fe[2]) if fe is not None else 0.0
         # the autopilot's own estimate in W (mapped at arming, docs/INTERFACES.md), beside truth
         p0, p1, p2 = self.pos_ned[0], -self.pos_ned[1], -self.pos_ned[2]
         off = self.mission.offset_w
@@ -624,29 +621,6 @@ class OffboardNode:
             o0, o1, o2 = off.tolist()
             p0, p1, p2 = p0 + o0, p1 + o1, p2 + o2
         v0, v1, v2 = self.vel_ned[0], -self.vel_ned[1], -self.vel_ned[2]
-        if math.isfinite(
-            des + fk + fh + thr + thn + roll + alpha + fe_sum + p0 + p1 + p2 + v0 + v1 + v2
-        ):
-            t = int(t_us)
-            head = f'{{"t":{t},"p":"companion/'
-            fe_line = (
-                "" if fe is None else f'{head}force_est_e","v":[{fe[0]!r},{fe[1]!r},{fe[2]!r}]}}\n'
-            )
-            tap.write_lines(
-                t,
-                f'{head}force_des_n","v":{des!r}}}\n'
-                f'{head}force_est_n","v":{fk!r}}}\n'
-                f'{head}force_est_hybrid_n","v":{fh!r}}}\n'
-                f"{fe_line}"
-                f'{head}thrust_sp_n","v":{thr!r}}}\n'
-                f'{head}thrust_sp_norm","v":{thn!r}}}\n'
-                f'{head}roll_sp_rad","v":{roll!r}}}\n'
-                f'{head}alpha_sp_rad","v":{alpha!r}}}\n'
-                f'{head}ap/pos_w","v":[{p0!r},{p1!r},{p2!r}]}}\n'
-                f'{head}ap/vel_w","v":[{v0!r},{v1!r},{v2!r}]}}\n',
-                10 if fe is not None else 9,
-            )
-            return
         items: list[tuple[str, float | Sequence[float]]] = [
             ("companion/force_des_n", des),
             ("companion/force_est_n", fk),

@@ -245,6 +245,7 @@ class Stack:
         pin_cpus: bool = True,
         signing: bool = True,
         gcs: str | None = None,
+        share_cpu: bool | None = None,
     ) -> None:
         if autopilot not in ("sim", "px4", "ardupilot"):
             raise LaunchError(f"unsupported autopilot {autopilot!r}: sim, px4 or ardupilot")
@@ -266,6 +267,10 @@ class Stack:
         # CPU pinning only for the simulated autopilot's lockstep (a real SITL binary runs
         # threads of its own that must not be squeezed onto one CPU)
         self.cpus = cpu_plan() if pin_cpus and autopilot == "sim" and not realtime else {}
+        # the companion yields between its step's stages when it has no CPU of its own
+        self.share_cpu = bool(self.cpus) and "companion" not in self.cpus
+        if share_cpu is not None:
+            self.share_cpu = share_cpu
         self.offboard_via = offboard_via
         self.env = {**os.environ, "PYTHONUNBUFFERED": "1", **(extra_env or {})}
         self.programs: dict[str, Program] = {}
@@ -481,7 +486,7 @@ class Stack:
                 argv += ["--expect-param", f"{k}={v!r}"]
         if self.autopilot == "sim" and not self.realtime:
             argv.append("--lockstep")  # udt-autopilot waits for it (--lockstep-companion)
-        if self.cpus and "companion" not in self.cpus:
+        if self.share_cpu:
             # no CPU of its own (2 CPUs): the companion yields between the stages of its step,
             # so the autopilot's (or the plant's) next tick does not wait for the whole step
             # (docs/PERFORMANCE.md, companion)
@@ -715,6 +720,9 @@ class RunOptions:
     #: the launcher's work at idle priority in a pinned lockstep run (``_wait_at_idle_priority``);
     #: None: yes unless ``during`` acts on the live run and needs its phase as it happens
     idle_pump: bool | None = None
+    #: udt-offboard --share-cpu (yields between the stages of its step); None: when the
+    #: companion has no CPU of its own in a pinned lockstep run
+    share_cpu: bool | None = None
     echo: Callable[[str], None] | None = None  # every line the programs print
     progress: Callable[[str], None] | None = None  # the phase and rate lines
     during: Callable[[Stack], None] | None = None  # called with the live stack at every pump
@@ -876,6 +884,7 @@ class _Session:
             pin_cpus=opts.pin_cpus,
             signing=opts.signing,
             gcs=opts.gcs,
+            share_cpu=opts.share_cpu,
         )
         self.tails = {k: Tail(p) for k, p in self.stack.files.items()}
         self.records: list[dict[str, Any]] = []

@@ -1,5 +1,5 @@
-"""The plant's truth records (sim.bridge.TruthRecorder, docs/INTERFACES.md "Records") and the
-fast ``Tap.log_many`` path they use, which must write exactly what ``Tap.log`` writes."""
+"""The plant's truth records (sim.bridge.TruthRecorder, docs/INTERFACES.md "Records"), written
+through ``Tap.log_many``, which must write exactly what ``Tap.log`` writes."""
 
 from __future__ import annotations
 
@@ -37,6 +37,12 @@ def test_log_many_writes_the_same_lines_as_log(tmp_path: Path) -> None:
         ("d", [float("nan"), 1.0]),  # non-finite: falls back to log (json.dumps writes NaN)
         ("e", float("inf")),
         ("f", (0.1, 0.2)),
+        ("g", True),  # a bool: JSON true, not repr's True
+        ("h", np.float64(0.25)),  # a numpy scalar: its repr is not JSON
+        ("i", (1e308, 1e308)),  # finite terms whose sum overflows
+        ("j", (10**400, 1.0)),  # an int too large for a float sum
+        ("k", []),
+        ("l", (1, np.float64(0.5))),
     ]
     one, many = Tap(tmp_path / "one.jsonl"), Tap(tmp_path / "many.jsonl")
     for path, v in items:
@@ -71,64 +77,39 @@ def test_truth_records_at_the_record_rate(tmp_path: Path) -> None:
     assert len(q[-1]) == 4 and abs(q[-1][0] - 1.0) < 1e-6
 
 
-def _truth_lines(tmp_path: Path, name: str, plant: Plant, fast: bool) -> str:
+def _truth_lines(tmp_path: Path, name: str, plant: Plant) -> str:
     tap = Tap(tmp_path / name)
-    rec = TruthRecorder(tap, 50.0)
-    if not fast:
-        rec._n_count = -1  # never matches: every call takes the log_many path
-    rec(plant)
+    TruthRecorder(tap, 50.0)(plant)
     n = tap.count
     tap.close()
     assert n == len(PATHS)
     return (tmp_path / name).read_text()
 
 
-def test_truth_fast_format_writes_what_log_many_writes(tmp_path: Path) -> None:
-    # The one-template format of the 13 truth lines must be byte-identical to log_many's
-    # lines (the recorder and the summary read them), also when a value is not finite.
+def _logged_lines(tmp_path: Path, name: str, plant: Plant) -> str:
+    """The truth records written one by one through Tap.log (json.dumps)."""
+    tap = Tap(tmp_path / name)
+    for p in PATHS:
+        v = getattr(plant.truth, p)
+        tap.log(plant.time_us, f"plant/truth/{p}", list(v) if isinstance(v, tuple) else v)
+    tap.close()
+    return (tmp_path / name).read_text()
+
+
+def test_truth_lines_are_what_log_writes(tmp_path: Path) -> None:
+    # The recorder and the summary read the truth lines as JSON: log_many's formatted lines
+    # must be byte-identical to json.dumps', also when a value is not finite or not a float.
     sc = load_case(3)
     plant = Plant(sc, np.random.default_rng(1))
     try:
         for _ in range(30):
             plant.step([0.6] * 4, 0.3)
         plant.truth.contact = 2
-        a = _truth_lines(tmp_path, "fast.jsonl", plant, True)
-        b = _truth_lines(tmp_path, "slow.jsonl", plant, False)
+        a, b = _truth_lines(tmp_path, "a.jsonl", plant), _logged_lines(tmp_path, "b.jsonl", plant)
         assert a == b and a.count("\n") == len(PATHS)
         plant.truth.force_w = (float("nan"), 1.0, 2.0)  # NaN: JSON "NaN" through log's path
         plant.truth.thrust_n = np.float64(3.5)  # type: ignore[assignment]  # a numpy scalar
-        a = _truth_lines(tmp_path, "fast_nan.jsonl", plant, True)
-        b = _truth_lines(tmp_path, "slow_nan.jsonl", plant, False)
+        a, b = _truth_lines(tmp_path, "c.jsonl", plant), _logged_lines(tmp_path, "d.jsonl", plant)
         assert a == b and '"v":[NaN,1.0,2.0]' in a and '"v":3.5}' in a
     finally:
         plant.close()
-
-
-def test_truth_contact_block_reuse_writes_what_log_many_writes(tmp_path: Path) -> None:
-    # The contact lines' text is reused while the plant holds the same tuple objects (no
-    # contact: the zero forces, the last contact point held). Over a run whose contact block
-    # repeats, changes (a new contact point, a contact) and repeats again, every record must
-    # be byte-identical to log_many's.
-    sc = load_case(3)
-    plant = Plant(sc, np.random.default_rng(1))
-    fast_tap, slow_tap = Tap(tmp_path / "fast.jsonl"), Tap(tmp_path / "slow.jsonl")
-    fast, slow = TruthRecorder(fast_tap, 250.0), TruthRecorder(slow_tap, 250.0)
-    slow._n_count = -1  # never matches: every call takes the log_many path
-    try:
-        for k in range(40):
-            plant.step([0.6] * 4, 0.3)
-            if k == 10:
-                plant.truth.contact_point_w = (0.1, 0.7, 1.75)  # held from here on
-            if k == 20:
-                plant.truth.contact = 1
-                plant.truth.force_w = (0.5, -1.25, 3.0)  # this tick only: the plant resets it
-            fast(plant)
-            slow(plant)
-        reused = fast._contact_key is not None
-    finally:
-        fast_tap.close()
-        slow_tap.close()
-        plant.close()
-    a, b = (tmp_path / "fast.jsonl").read_text(), (tmp_path / "slow.jsonl").read_text()
-    assert reused and a == b and a.count("\n") == 40 * len(PATHS)
-    assert a.count('"v":[0.1,0.7,1.75]') == 30  # the held point, written every record since

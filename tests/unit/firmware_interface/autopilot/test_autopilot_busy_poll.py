@@ -18,7 +18,7 @@ from typing import Any
 
 import pytest
 
-from firmware_interface.autopilot import app as app_module
+from firmware_interface.autopilot import loop as loop_module
 from firmware_interface.autopilot.app import Autopilot
 from firmware_interface.autopilot.sim_side import SimClosedError
 from firmware_interface.scenario import ScenarioError, load_case
@@ -64,9 +64,9 @@ def run_scripted(
     def counting_yield() -> None:
         yields[0] += 1
 
-    monkeypatch.setattr(app_module.select, "select", counting_select)
-    monkeypatch.setattr(app_module.os, "sched_yield", counting_yield, raising=False)
-    assert ap.run(sim) == 0  # type: ignore[arg-type]
+    monkeypatch.setattr(loop_module.select, "select", counting_select)
+    monkeypatch.setattr(loop_module.os, "sched_yield", counting_yield, raising=False)
+    assert loop_module.serve(ap, sim) == 0  # type: ignore[arg-type]
     return sim, sleeps[0], yields[0]
 
 
@@ -111,10 +111,10 @@ def test_no_spin_outside_the_pipelined_companion_lockstep(monkeypatch: pytest.Mo
     def counting_yield() -> None:
         yields[0] += 1
 
-    monkeypatch.setattr(app_module.select, "select", readable_select)
-    monkeypatch.setattr(app_module.os, "sched_yield", counting_yield, raising=False)
+    monkeypatch.setattr(loop_module.select, "select", readable_select)
+    monkeypatch.setattr(loop_module.os, "sched_yield", counting_yield, raising=False)
     assert ap.companion_active is False
-    assert ap.run(sim) == 0  # type: ignore[arg-type]
+    assert loop_module.serve(ap, sim) == 0  # type: ignore[arg-type]
     assert (sim.reads, sleeps[0], yields[0]) == (3, 3, 0)
 
 
