@@ -29,7 +29,7 @@ class ClockReport:
 
     def __init__(self, address: tuple[str, int], sock: Any = None) -> None:
         """``sock``: a connected datagram socket to send on (an in-process
-        ``firmware_interface.memory.MemorySocket``) instead of one to ``address``."""
+        ``firmware_interface.mavlink.memory.MemorySocket``) instead of one to ``address``."""
         self.address = address
         if sock is None:
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

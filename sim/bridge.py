@@ -452,7 +452,7 @@ class Px4Bridge:
 
     def attach(self, conn: Px4Conn) -> None:
         """Serve the autopilot connected through ``conn``: a ``SocketConn`` from
-        ``Px4Listener.accept``, or an in-process ``firmware_interface.memory.MemorySocket``
+        ``Px4Listener.accept``, or an in-process ``firmware_interface.mavlink.memory.MemorySocket``
         whose reads step the autopilot."""
         self._conn = conn
 

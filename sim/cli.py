@@ -22,7 +22,7 @@ import traceback
 
 import numpy as np
 
-from firmware_interface.link import LinkConfigError, udp_peer
+from firmware_interface.mavlink import LinkConfigError, udp_peer
 from firmware_interface.scenario import Scenario, ScenarioError, resolve
 from firmware_interface.tap import Tap
 

@@ -53,7 +53,7 @@ class CompanionGate:
         sock: Any = None,
     ) -> None:
         """``sock``: a bound non-blocking datagram socket to listen on instead of host:port (an
-        in-process ``firmware_interface.memory.MemorySocket``)."""
+        in-process ``firmware_interface.mavlink.memory.MemorySocket``)."""
         self.max_lag_us = max_lag_us
         self.timeout_s = timeout_s
         self.tail_us = tail_us

@@ -39,7 +39,7 @@ class MocapStream:
 
     def __init__(self, plant: Plant, address: tuple[str, int], sock: Any = None) -> None:
         """``sock``: a connected datagram socket to send on (an in-process
-        ``firmware_interface.memory.MemorySocket``) instead of one to ``address``."""
+        ``firmware_interface.mavlink.memory.MemorySocket``) instead of one to ``address``."""
         cfg = plant.scenario.sensors
         self.address = address
         self.packer = MavlinkPacker(MOCAP_SYSID, MOCAP_COMPID)

@@ -42,7 +42,7 @@ from firmware_interface.autopilot.sim_side import (
     pack_actuator_controls,
 )
 from firmware_interface.autopilot.synthetic import SyntheticPlant
-from firmware_interface.link import Link
+from firmware_interface.mavlink import Link
 from firmware_interface.px4_sim import FrameParser, MavlinkPacker
 from firmware_interface.scenario import load_case
 

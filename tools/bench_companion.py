@@ -39,7 +39,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from firmware_interface.dialects import get_dialect
 from firmware_interface.dialects.px4 import PX4_MODES
-from firmware_interface.link import Link
+from firmware_interface.mavlink import Link
 from firmware_interface.scenario import load_case
 from firmware_interface.tap import Tap
 from udt_sitl.companion.mission import plan_mission

@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from firmware_interface import px4_sim
 from firmware_interface.autopilot import offboard_api
 from firmware_interface.autopilot.sim_side import SimConnection
-from firmware_interface.link import Link, mavlink2
+from firmware_interface.mavlink import Link, mavlink2
 
 
 def _best_us(fn: Callable[[], object], number: int, repeat: int) -> float:

@@ -34,8 +34,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from firmware_interface.link import mavlink2
-from firmware_interface.mavlink import messages
+from firmware_interface.mavlink import mavlink2, messages
 from firmware_interface.scenario import load_case
 from firmware_interface.tap import Tap
 

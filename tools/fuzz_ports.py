@@ -96,7 +96,7 @@ def parsed_types() -> dict[str, list[str]]:
     from firmware_interface.autopilot import offboard_api as oa
     from firmware_interface.autopilot.app import Autopilot
     from firmware_interface.dialects import Px4Dialect
-    from firmware_interface.link import Link
+    from firmware_interface.mavlink import Link
     from firmware_interface.scenario import load_case
     from udt_sitl.companion.mission import plan_mission
     from udt_sitl.companion.offboard import OffboardNode

@@ -46,7 +46,7 @@ from firmware_interface.autopilot.offboard_api import (
 )
 from firmware_interface.autopilot.params import AutopilotParams
 from firmware_interface.autopilot.sim_side import SimConnection
-from firmware_interface.link import Link, wall_clock
+from firmware_interface.mavlink import Link, wall_clock
 from firmware_interface.px4_sim import Frame, HilSensor, SensorFields
 from firmware_interface.scenario import Scenario
 from firmware_interface.signing import SigningConfig

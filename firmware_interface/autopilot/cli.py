@@ -15,7 +15,7 @@ from firmware_interface.autopilot.app import Autopilot, make_signing
 from firmware_interface.autopilot.loop import serve
 from firmware_interface.autopilot.offboard_api import COMPID, SYSID
 from firmware_interface.autopilot.sim_side import SimConnectError, SimConnection
-from firmware_interface.link import Link, LinkError
+from firmware_interface.mavlink import Link, LinkError
 from firmware_interface.scenario import ScenarioError, resolve
 from firmware_interface.signing import SigningError
 

@@ -35,7 +35,7 @@ from firmware_interface.autopilot import params as prm
 from firmware_interface.autopilot.estimator import AttitudeEstimator, PositionEstimator
 from firmware_interface.dialects import int32_as_param_float, param_float_as_int32
 from firmware_interface.frames import ned_to_geodetic, rot_to_quat
-from firmware_interface.link import Dispatcher, Link
+from firmware_interface.mavlink import Dispatcher, Link
 
 __all__ = [
     "GCS_RATES_HZ",

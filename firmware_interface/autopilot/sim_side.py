@@ -18,7 +18,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mav
 
-from firmware_interface.link import parse_url, wall_clock
+from firmware_interface.mavlink import parse_url, wall_clock
 from firmware_interface.px4_sim import (
     HIL_ACTUATOR_CONTROLS_LOCKSTEP,
     MAV_CMD_SET_MESSAGE_INTERVAL,
@@ -93,7 +93,7 @@ class SimConnection:
         self.send_opening()
 
     def attach(self, sock: Any) -> None:
-        """Use a connected socket: an in-process ``firmware_interface.memory.MemorySocket``."""
+        """Use a connected socket: an in-process ``firmware_interface.mavlink.memory.MemorySocket``."""
         self.sock = sock
         self.send_opening()
 

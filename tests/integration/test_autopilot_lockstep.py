@@ -22,7 +22,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mav
 
 from firmware_interface import frames
-from firmware_interface.link import Link
+from firmware_interface.mavlink import Link
 from firmware_interface.signing import SigningConfig
 from firmware_interface.tap import read_records
 from tests.helpers.autopilot_stack import (

@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from firmware_interface.link import Link, LinkError, LinkLostError, mavlink2
+from firmware_interface.mavlink import Link, LinkError, LinkLostError, mavlink2
 from firmware_interface.signing import SigningConfig
 
 pytestmark = pytest.mark.integration

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 from scipy import stats
 
-from firmware_interface.link import Link
+from firmware_interface.mavlink import Link
 from tests.helpers.tools import load_tool
 
 pytestmark = pytest.mark.integration

@@ -30,7 +30,7 @@ from firmware_interface.frames import (
     quat_w_b_to_ned_frd,
     rot_to_quat,
 )
-from firmware_interface.link import Link
+from firmware_interface.mavlink import Link
 from firmware_interface.scenario import load_case
 from firmware_interface.tap import read_records
 from udt_sitl.companion.observer import rot_x

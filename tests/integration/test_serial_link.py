@@ -13,7 +13,7 @@ from collections.abc import Iterator
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from firmware_interface.link import Link
+from firmware_interface.mavlink import Link
 
 pytestmark = pytest.mark.integration
 

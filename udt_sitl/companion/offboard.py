@@ -45,7 +45,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from firmware_interface.companion_clock import ClockReport
 from firmware_interface.dialects import Dialect, DialectError, Target, get_dialect
-from firmware_interface.link import (
+from firmware_interface.mavlink import (
     Dispatcher,
     HeartbeatMonitor,
     Link,

@@ -2,7 +2,7 @@
 
 The same three programs as ``udt-sitl run --lockstep exact`` (their own objects, built as their
 process mains build them), joined by in-memory transports that carry the same MAVLink bytes
-(``firmware_interface.memory``) instead of loopback sockets. Nothing runs by itself: the plant
+(``firmware_interface.mavlink.memory``) instead of loopback sockets. Nothing runs by itself: the plant
 steps, and its read of the autopilot's answer steps the autopilot; the autopilot's wait for the
 companion's setpoint steps the companion. The exact lockstep's order becomes a chain of calls,
 and the records are byte for byte those of the socket run (a test compares them).
@@ -25,8 +25,8 @@ from firmware_interface.autopilot.offboard_api import COMPID, SYSID
 from firmware_interface.autopilot.sim_side import SimConnection
 from firmware_interface.companion_clock import ClockReport
 from firmware_interface.dialects import get_dialect
-from firmware_interface.link import Link
-from firmware_interface.memory import End, MemorySocket, MemoryTransport, Pipe
+from firmware_interface.mavlink import Link
+from firmware_interface.mavlink.memory import End, MemorySocket, MemoryTransport, Pipe
 from firmware_interface.scenario import Scenario, load_scenario
 from firmware_interface.signing import SigningConfig, load_key
 from firmware_interface.tap import Tap

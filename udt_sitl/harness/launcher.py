@@ -41,7 +41,7 @@ from typing import IO, Any
 
 from firmware_interface import tap
 from firmware_interface.companion_clock import END_TAIL_US
-from firmware_interface.link import parse_url
+from firmware_interface.mavlink import parse_url
 from firmware_interface.scenario import Scenario, ScenarioError, load_case, resolve, to_dict
 from udt_sitl.companion import model
 from udt_sitl.harness.paper_table import print_table, table_rows

@@ -269,7 +269,7 @@ def test_parser_frames_do_not_depend_on_segmentation_for_any_mix(
     order: list[int], cuts: list[int]
 ) -> None:
     """Any mix of frames and junk, in any segmentation, gives the frames the whole stream
-    gives (one parser, one resync rule: tests/unit/firmware_interface/test_mavlink_codec.py
+    gives (one parser, one resync rule: tests/unit/firmware_interface/mavlink/test_mavlink_codec.py
     checks its counters)."""
     pieces = _stream_pieces()
     stream = b"".join(pieces[k % len(pieces)] for k in order)

@@ -16,7 +16,7 @@ from pymavlink.mavftp_op import FTP_OP, OP_Nack, OP_OpenFileRO
 
 from firmware_interface.autopilot import offboard_api as oa
 from firmware_interface.autopilot.app import Autopilot
-from firmware_interface.link import Link
+from firmware_interface.mavlink import Link
 from firmware_interface.scenario import load_case
 
 

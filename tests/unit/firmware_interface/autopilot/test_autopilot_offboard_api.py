@@ -21,7 +21,7 @@ from firmware_interface.autopilot import params as prm
 from firmware_interface.autopilot.app import Autopilot
 from firmware_interface.autopilot.synthetic import SyntheticPlant
 from firmware_interface.dialects import int32_as_param_float, param_float_as_int32
-from firmware_interface.link import Link
+from firmware_interface.mavlink import Link
 from firmware_interface.px4_sim import FrameParser
 from firmware_interface.scenario import load_case
 

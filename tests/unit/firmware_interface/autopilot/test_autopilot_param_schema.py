@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import common as mav
 from firmware_interface.autopilot import params as prm
 from firmware_interface.autopilot.app import Autopilot
 from firmware_interface.dialects import param_float_as_int32
-from firmware_interface.link import Link
+from firmware_interface.mavlink import Link
 from firmware_interface.scenario import AutopilotConfig, Scenario
 
 # What MAVProxy and QGroundControl read from udt-autopilot (tests/system/...mavproxy.py).

@@ -12,7 +12,7 @@ from pymavlink.dialects.v20 import common as mav
 
 from firmware_interface.autopilot import offboard_api as oa
 from firmware_interface.autopilot.app import Autopilot
-from firmware_interface.link import Link
+from firmware_interface.mavlink import Link
 from firmware_interface.scenario import load_case
 
 NAN = math.nan

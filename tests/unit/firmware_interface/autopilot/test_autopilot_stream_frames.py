@@ -20,7 +20,7 @@ from firmware_interface.autopilot import offboard_api as oa
 from firmware_interface.autopilot.app import Autopilot
 from firmware_interface.autopilot.synthetic import SyntheticPlant
 from firmware_interface.frames import ned_to_geodetic
-from firmware_interface.link import Link
+from firmware_interface.mavlink import Link
 from firmware_interface.px4_sim import FrameParser, MavlinkPacker, decode, decode_hil_sensor
 from firmware_interface.scenario import load_case
 from firmware_interface.signing import SigningConfig

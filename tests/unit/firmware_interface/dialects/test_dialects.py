@@ -21,7 +21,7 @@ from firmware_interface.dialects import (
     get_dialect,
     motor_outputs,
 )
-from firmware_interface.link import Link, mavlink2
+from firmware_interface.mavlink import Link, mavlink2
 from firmware_interface.scenario import ArmConfig
 
 

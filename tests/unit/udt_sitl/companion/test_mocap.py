@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from firmware_interface.dialects import ArduPilotDialect, Px4Dialect
-from firmware_interface.link import Link, mavlink2
+from firmware_interface.mavlink import Link, mavlink2
 from firmware_interface.scenario import ScenarioError, load_case
 from udt_sitl.companion.mission import plan_mission
 from udt_sitl.companion.offboard import OffboardNode

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from firmware_interface.dialects import get_dialect
-from firmware_interface.link import Link
+from firmware_interface.mavlink import Link
 from firmware_interface.scenario import load_case
 from firmware_interface.signing import SigningConfig
 from firmware_interface.tap import Tap

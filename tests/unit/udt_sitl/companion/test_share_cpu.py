@@ -20,7 +20,7 @@ import pytest
 
 import udt_sitl.harness.launcher as launcher
 from firmware_interface.dialects import get_dialect
-from firmware_interface.link import Link
+from firmware_interface.mavlink import Link
 from firmware_interface.scenario import load_case
 from firmware_interface.tap import Tap
 from udt_sitl.companion.mission import plan_mission

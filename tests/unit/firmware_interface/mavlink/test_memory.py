@@ -1,4 +1,4 @@
-"""In-memory transports (firmware_interface/memory.py): chunks in order, a read of an empty end
+"""In-memory transports (firmware_interface/mavlink/memory.py): chunks in order, a read of an empty end
 steps the peer's program first, a closed peer reads as a socket's end of stream, and a Link over
 a pipe carries the bytes a socket would."""
 
@@ -7,8 +7,8 @@ from __future__ import annotations
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from firmware_interface.link import Link, LinkConfigError
-from firmware_interface.memory import MemorySocket, MemoryTransport, Pipe
+from firmware_interface.mavlink import Link, LinkConfigError
+from firmware_interface.mavlink.memory import MemorySocket, MemoryTransport, Pipe
 
 
 def test_chunks_arrive_in_order_and_an_empty_read_steps_the_peer_first() -> None:

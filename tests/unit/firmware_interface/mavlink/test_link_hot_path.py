@@ -17,7 +17,7 @@ from typing import Any
 
 import pytest
 
-from firmware_interface.link import Link, mavlink2
+from firmware_interface.mavlink import Link, mavlink2
 
 
 def _boom(*_a: object, **_k: object) -> None:

@@ -16,8 +16,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from firmware_interface import link as link_mod
-from firmware_interface.link import Link, LinkError, mavlink2
+from firmware_interface.mavlink import Link, LinkError, mavlink2, messages
+from firmware_interface.mavlink.codec import HDR_V2
 from firmware_interface.signing import SigningConfig
 
 KEY = bytes(range(100, 132))
@@ -155,7 +155,7 @@ def test_decode_agrees_with_pymavlink_for_every_message(signed: bool) -> None:
             (want,) = ref.parse_buffer(frame)
             assert want.get_type() == cls.msgname, want
             (got,) = rx.feed(frame)
-            # A subclass whose only difference is the lazily built _header (link._WireHeader).
+            # A subclass whose only difference is the lazily built _header (messages.WireHeader).
             assert isinstance(got, cls) and type(got).__name__ == cls.__name__
             assert _fields(got) == _fields(want), cls.msgname
             assert got.get_srcSystem() == 9 and got.get_srcComponent() == 8
@@ -180,14 +180,14 @@ def test_fast_builder_makes_the_constructor_object_for_every_message(signed: boo
     rx = Link("udpout:127.0.0.1:9", signing=cfg)
     try:
         for cls in ALL_CLASSES:
-            plan = link_mod._decode_plan(cls.id)
+            plan = messages.decode_plan(cls.id)
             assert plan is not None
             # Every class of the dialect gets the fast builder (no constructor fallback).
             assert "new" in plan.build.__code__.co_names, cls.msgname
             msg = cls(*_random_args(cls, rng))
             frame = tx.encode(msg)
             (got,) = rx.feed(frame)
-            hd = link_mod._HDR_V2.unpack_from(frame, 0)
+            hd = HDR_V2.unpack_from(frame, 0)
             mlen = frame[1]
             t = plan.unpack((frame[10 : 10 + mlen] + plan.zeros)[: plan.size])
             link_id = frame[12 + mlen] if signed else None
@@ -197,7 +197,7 @@ def test_fast_builder_makes_the_constructor_object_for_every_message(signed: boo
             assert "_wire" not in vars(got)
             # Per-message attributes in the instance, the class-wide ones on the class.
             assert vars(got).keys() <= vars(want).keys(), cls.msgname
-            assert vars(want).keys() - vars(got).keys() <= set(link_mod._CLASS_LEVEL)
+            assert vars(want).keys() - vars(got).keys() <= set(messages.CLASS_LEVEL)
             if signed:
                 assert vars(got)["_signed"] is True and "_link_id" in vars(got)
             for k, v in vars(want).items():
@@ -225,7 +225,7 @@ def test_fast_builder_falls_back_to_the_constructor_when_it_differs(
             super().__init__(*args)
             self.extra = 1
 
-    plan = link_mod._DecodePlan(Odd)
+    plan = messages.DecodePlan(Odd)
     assert "new" not in plan.build.__code__.co_names
     t = plan.unpack(struct.pack("<If10s", 7, 0.5, b"ARM_JOINT"))
     m = plan.build(t, (0xFD, 18, 0, 0, 3, 1, 2, 251, 0), 0x1234, b"x", False, None)

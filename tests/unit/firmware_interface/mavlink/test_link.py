@@ -10,7 +10,7 @@ from typing import Any
 
 import pytest
 
-from firmware_interface.link import (
+from firmware_interface.mavlink import (
     Dispatcher,
     HeartbeatMonitor,
     Link,
@@ -357,7 +357,7 @@ def test_udp_poll_waits_its_timeout_and_wakes_on_a_datagram(
     timeout whatever the machine's speed; the poller itself really waits those 50 ms."""
     import threading
 
-    from firmware_interface import link as link_mod
+    from firmware_interface.mavlink import link as link_mod
 
     rx = Link("udpin:127.0.0.1:0")
     tx = Link(f"udpout:127.0.0.1:{rx.local_address[1]}", source_system=3)
