@@ -41,9 +41,8 @@ def serve(pilot: Autopilot, sim: SimConnection) -> int:
             # with each HIGHRES_IMU (Autopilot._after_tick) as well.
             frames = sim.read() if pipelined else []
             if not frames and pipelined:
-                # Pays (docs/PERFORMANCE.md, autopilot): the sample is due within about one
-                # plant step, and a sleep in select() costs a wake-up every tick; the
-                # sched_yield before each read hands the CPU to the companion when it has work.
+                # The sample is due within about one plant step: pays where a sleep in select()
+                # is a costly wake-up (a VM's halted vCPU), neutral elsewhere (docs/PERFORMANCE.md).
                 for _ in range(polls):
                     yield_cpu()
                     frames = sim.read()

@@ -488,8 +488,8 @@ class Stack:
             argv.append("--lockstep")  # udt-autopilot waits for it (--lockstep-companion)
         if self.share_cpu:
             # no CPU of its own (2 CPUs): the companion yields between the stages of its step,
-            # so the autopilot's (or the plant's) next tick does not wait for the whole step
-            # (docs/PERFORMANCE.md, companion)
+            # so the autopilot's next tick does not wait for the whole step (pays where a
+            # wake-up is costly, neutral elsewhere: docs/PERFORMANCE.md)
             argv.append("--share-cpu")
         self._spawn("companion", argv)
 
