@@ -47,8 +47,9 @@ def test_a_px4_sweep_runs_each_run_on_its_own_instance(tmp_path: Path) -> None:
     rows = pq.read_table(out / "results.parquet").to_pylist()
     assert [r["status"] for r in rows] == ["ok", "ok"], [r["error"] for r in rows]
     assert all(r["mission_ok"] for r in rows)
-    # two runs at once on two PX4 instances (their ports 4560 + N, 14540 + N do not collide)
-    assert sorted(r["sitl_instance"] for r in rows) == [0, 1], rows
+    # two runs at once on two PX4 instances (their ports 4560 + N, 14540 + N do not collide);
+    # which two depends on what else holds SITL ports on the host
+    assert len({r["sitl_instance"] for r in rows}) == 2, rows
     meta = json.loads((out / "sweep.json").read_text())
     assert meta["autopilot"] == "px4"
 
@@ -61,7 +62,7 @@ def test_an_ardupilot_sweep_runs_paced_each_run_on_its_own_instance(tmp_path: Pa
     rows = pq.read_table(out / "results.parquet").to_pylist()
     assert [r["status"] for r in rows] == ["ok", "ok"], [r["error"] for r in rows]
     assert all(r["mission_ok"] for r in rows)
-    assert sorted(r["sitl_instance"] for r in rows) == [0, 1], rows
+    assert len({r["sitl_instance"] for r in rows}) == 2, rows
     meta = json.loads((out / "sweep.json").read_text())
     assert meta["autopilot"] == "ardupilot@4x"  # a paced sweep is another sweep than 1x
     # each kept run folder holds ArduPilot's own dataflash log

@@ -192,6 +192,10 @@ def sitl_binary(var: str, environ: dict[str, str] | None = None) -> Path:
 
 def _free(port: int, kind: int) -> bool:
     with socket.socket(socket.AF_INET, kind) as s:
+        if kind == socket.SOCK_STREAM:
+            # a TCP port whose last connection lingers in TIME_WAIT is free to a listener that
+            # sets SO_REUSEADDR, as the firmware's and the plant's do; a listening one is not
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind(("127.0.0.1", port))
         except OSError:

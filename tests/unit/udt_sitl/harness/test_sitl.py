@@ -16,6 +16,7 @@ from udt_sitl.harness.sitl import (
     px4_rc_params,
     sitl_binary,
 )
+from udt_sitl.harness.sitl import _free as sitl_free
 
 
 def _fake_px4(tmp_path: Path) -> Path:
@@ -106,3 +107,26 @@ def test_claim_skips_a_busy_port_and_a_held_instance() -> None:
         again = claim_instance("test-claim", table)
         assert again.instance == 1
         again.release()
+
+
+def test_a_tcp_port_in_time_wait_is_free_a_listening_one_is_not() -> None:
+    # The firmware's and the plant's TCP listeners set SO_REUSEADDR, so a port whose last
+    # connection lingers in TIME_WAIT (the server side closed first, as when a run's SITL is
+    # stopped) can be listened on again at once; a port with a listener cannot.
+    tcp = socket.SOCK_STREAM
+    lsock = socket.socket()
+    lsock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    lsock.bind(("127.0.0.1", 0))
+    lsock.listen(1)
+    port = lsock.getsockname()[1]
+    client = socket.create_connection(("127.0.0.1", port))
+    server_side, _ = lsock.accept()
+    assert not sitl_free(port, tcp)  # listening
+    server_side.close()  # the server closes first: its end of the connection is in TIME_WAIT
+    client.close()
+    lsock.close()
+    assert sitl_free(port, tcp)
+    table = {0: [(port, tcp)]}
+    claim = claim_instance("test-time-wait", table)
+    assert claim.instance == 0
+    claim.release()
