@@ -1,4 +1,6 @@
-"""The simulated autopilot's main loop (docs/INTERFACES.md; PROTOCOLS.md sections 1, 2, 5).
+"""The simulated autopilot as a steppable object (docs/INTERFACES.md; PROTOCOLS.md sections 1,
+2, 5): it steps on the simulator frames it is given (``process``); a process drives it with
+``autopilot.loop.serve``, the in-process stack with ``pump``.
 
 One HIL_SENSOR = one tick: estimator -> commander -> controllers -> mixer ->
 HIL_ACTUATOR_CONTROLS -> telemetry streams. The clock is HIL_SENSOR.time_usec (every stream's

@@ -70,6 +70,10 @@ class SimConnection:
         self.packer = MavlinkPacker(sysid, compid)
         self.sent = 0
         self.received = 0
+        #: why a send failed (the plant closed first): the tick that sent it is still finished
+        #: (its telemetry and records, the same whenever the plant's close came), and the next
+        #: read reports the end
+        self.lost: str | None = None
 
     def connect(self, timeout_s: float) -> None:
         """Retry until the plant listens (PX4 retries its connect the same way)."""
@@ -130,6 +134,8 @@ class SimConnection:
             if len(data) < (1 << 16):
                 break
         if not chunks:
+            if self.lost is not None:
+                raise SimClosedError(self.lost)
             return []
         frames = self._split(b"".join(chunks) if len(chunks) > 1 else chunks[0])
         self.received += len(frames)
@@ -146,12 +152,15 @@ class SimConnection:
 
     def _write(self, data: bytes) -> None:
         assert self.sock is not None
+        if self.lost is not None:
+            return
         try:  # the usual case: the whole frame goes in one send (no memoryview, no loop)
             n = self.sock.send(data)
         except (BlockingIOError, InterruptedError):
             n = 0  # nothing written: the loop below waits and retries
         except OSError as exc:
-            raise SimClosedError(f"simulator connection failed: {exc}") from None
+            self.lost = f"simulator connection failed: {exc}"
+            return
         if n == len(data):
             return
         view = memoryview(data)[n:]
@@ -165,7 +174,8 @@ class SimConnection:
                 select.select([], [self.sock], [], 1.0)
                 continue
             except OSError as exc:
-                raise SimClosedError(f"simulator connection failed: {exc}") from None
+                self.lost = f"simulator connection failed: {exc}"
+                return
             view = view[n:]
 
     def close(self) -> None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -214,3 +215,38 @@ def test_a_hil_sensor_that_jumps_in_time_or_is_not_finite_is_dropped_and_counted
     assert (rig.ap.t_us, rig.ap.ticks, rig.ap.sensor_dropped) == (t0, ticks0, len(forged))
     rig.run(0.2)  # the plant's own samples go on ticking it
     assert rig.ap.ticks == ticks0 + 50 and rig.ap.sensor_dropped == len(forged)
+
+
+def test_a_plant_that_closes_before_the_answer_still_gets_the_tick_finished(
+    tmp_path: Path,
+) -> None:
+    """The plant ends a run right after its last sample: the answer to it may find the link
+    closed. The tick is finished all the same (the frames after the HIL_SENSOR, the records),
+    so the records do not depend on when the close came; the next read reports the end."""
+    import socket
+
+    from firmware_interface.autopilot.sim_side import SimClosedError, SimConnection
+
+    MSG_HIL_SENSOR = mav.MAVLINK_MSG_ID_HIL_SENSOR
+    sc = load_case(3)
+    ap = Autopilot(sc, record_to=str(tmp_path / "autopilot.jsonl"))
+    pl = SyntheticPlant(sc, seed=3)
+    plant_end, ap_end = socket.socketpair()
+    conn = SimConnection("tcp:127.0.0.1:1")
+    ap_end.setblocking(False)
+    conn.attach(ap_end)
+    ap.start(conn)
+    fp = FrameParser()
+    for _ in range(20):  # the last packet holds truth: HIL_STATE_QUATERNION every 5 ms
+        packet = fp.feed(b"".join(pl.frames()))
+        pl.step(ap.controls)
+    sensor = [f for f in packet if f.msgid == MSG_HIL_SENSOR]
+    rest = [f for f in packet if f.msgid != MSG_HIL_SENSOR]
+    assert sensor and rest
+    ap.truth_q = None
+    plant_end.close()  # gone before the answer: its send fails
+    ap.process(sensor + rest)  # the real plant's order: the sample, then the packet's others
+    assert conn.lost is not None and ap.truth_q is not None  # the truth after it was taken
+    with pytest.raises(SimClosedError):
+        conn.read()
+    ap.close()
