@@ -10,9 +10,9 @@ JSON object a line, stamped with sim time in microseconds:
 ``v`` is a number or a list of numbers (a time series or a vector); ``s`` a text (mode, phase);
 any other key is carried as is. The file is flushed once per sim second and at close, so a killed
 process leaves every record up to its last second readable. The recorder
-(``udt_sitl.harness.recorder``) turns the files of all three programs into one Rerun recording on the
-``sim_time`` timeline and computes the run summary from them; files (not datagrams) keep that
-summary exact and the run deterministic.
+(``udt_sitl.harness.recorder``) turns the files of all three programs into one Rerun recording
+on the ``sim_time`` timeline and computes the run summary from them; files (not datagrams) keep
+that summary exact and the run deterministic.
 """
 
 from __future__ import annotations
@@ -65,9 +65,9 @@ class Tap:
     def log_many(self, t_us: int, items: Iterable[tuple[str, float | Sequence[float]]]) -> None:
         """Several numeric records at one time, the same lines as ``log`` (hot loops).
 
-        Finite floats and ints, alone or in a list or tuple (exact number types), are formatted with
-        ``repr`` (what ``json.dumps`` writes for them) instead of building a dict per record;
-        anything else (NaN, inf, a bool, a numpy scalar) goes through ``log``.
+        Finite floats and ints, alone or in a list or tuple (exact number types), are formatted
+        with ``repr`` (what ``json.dumps`` writes for them) instead of building a dict per
+        record; anything else (NaN, inf, a bool, a numpy scalar) goes through ``log``.
         """
         f = self._f
         if f is None:

@@ -92,21 +92,21 @@ class AutopilotGoneError(BridgeError):
 # ---- records and status -----------------------------------------------------------------
 
 
-#: (path, number of values; 0 = a scalar) of the plant/truth records, in the order written.
-_TRUTH_LAYOUT: tuple[tuple[str, int], ...] = (
-    ("plant/truth/pos_w", 3),
-    ("plant/truth/vel_w", 3),
-    ("plant/truth/acc_w", 3),
-    ("plant/truth/quat_w_b", 4),
-    ("plant/truth/omega_b", 3),
-    ("plant/truth/roll_rad", 0),
-    ("plant/truth/joint_rad", 0),
-    ("plant/truth/rotor_omega", 4),
-    ("plant/truth/thrust_n", 0),
-    ("plant/truth/force_w", 3),
-    ("plant/truth/force_e", 3),
-    ("plant/truth/contact", 0),
-    ("plant/truth/contact_point_w", 3),
+#: the plant/truth records of docs/INTERFACES.md, in the order written
+_TRUTH_PATHS: tuple[str, ...] = (
+    "plant/truth/pos_w",
+    "plant/truth/vel_w",
+    "plant/truth/acc_w",
+    "plant/truth/quat_w_b",
+    "plant/truth/omega_b",
+    "plant/truth/roll_rad",
+    "plant/truth/joint_rad",
+    "plant/truth/rotor_omega",
+    "plant/truth/thrust_n",
+    "plant/truth/force_w",
+    "plant/truth/force_e",
+    "plant/truth/contact",
+    "plant/truth/contact_point_w",
 )
 
 
@@ -144,9 +144,7 @@ class TruthRecorder:
             tr.contact,
             tr.contact_point_w,
         )
-        self.tap.log_many(
-            t, ((path, v) for (path, _n), v in zip(_TRUTH_LAYOUT, values, strict=True))
-        )
+        self.tap.log_many(t, zip(_TRUTH_PATHS, values, strict=True))
 
 
 class StatusPrinter:
@@ -452,8 +450,8 @@ class Px4Bridge:
 
     def attach(self, conn: Px4Conn) -> None:
         """Serve the autopilot connected through ``conn``: a ``SocketConn`` from
-        ``Px4Listener.accept``, or an in-process ``firmware_interface.mavlink.memory.MemorySocket``
-        whose reads step the autopilot."""
+        ``Px4Listener.accept``, or an in-process
+        ``firmware_interface.mavlink.memory.MemorySocket`` whose reads step the autopilot."""
         self._conn = conn
 
     def close(self) -> None:

@@ -90,10 +90,8 @@ def _tricks() -> list[tuple[str, str, float, Callable[[], object], Callable[[], 
     values: list[Any] = [0.25 if n == 0 else tuple(0.1 * k for k in range(n)) for n in layout]
     items = [(f"plant/truth/v{k}", v) for k, v in enumerate(values)]
     flat = tuple(x for v in values for x in (v if isinstance(v, tuple) else (v,)))
-    tpl = "".join(
-        f'{{"t":@,"p":"plant/truth/v{k}","v":{"%r" if n == 0 else "[" + ",".join(["%r"] * n) + "]"}}}\n'
-        for k, n in enumerate(layout)
-    )
+    fields = ["%r" if n == 0 else "[" + ",".join(["%r"] * n) + "]" for n in layout]
+    tpl = "".join(f'{{"t":@,"p":"plant/truth/v{k}","v":{v}}}\n' for k, v in enumerate(fields))
     n_count = tpl.count("n")
     folder = Path(tempfile.mkdtemp())
     tap = Tap(folder / "bench.jsonl")

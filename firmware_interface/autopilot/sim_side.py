@@ -97,7 +97,7 @@ class SimConnection:
         self.send_opening()
 
     def attach(self, sock: Any) -> None:
-        """Use a connected socket: an in-process ``firmware_interface.mavlink.memory.MemorySocket``."""
+        """Use a connected socket: an in-process ``mavlink.memory.MemorySocket``."""
         self.sock = sock
         self.send_opening()
 

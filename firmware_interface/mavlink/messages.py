@@ -6,8 +6,8 @@ Decoded messages are instances of the pymavlink classes (a subclass per class th
 by a generated builder in one dict display instead of pymavlink's constructor chain; packing
 uses one generated call of the class's `struct` packer with the argument list pymavlink's
 `pack()` passes, without its per-frame header objects. Both are measured in docs/PERFORMANCE.md
-("MAVLink link/codec"); tests/unit/firmware_interface/mavlink/test_link_codec.py checks them against
-pymavlink for every message of the dialect.
+("MAVLink link/codec"); tests/unit/firmware_interface/mavlink/test_link_codec.py checks them
+against pymavlink for every message of the dialect.
 """
 
 from __future__ import annotations
@@ -133,7 +133,8 @@ class DecodePlan:
     of the pymavlink class (`_received_class`) that builds `_header` on first access; after
     that its attributes are the constructor's, one for one. `_fast_builder` checks exactly that
     on probe payloads when the plan is made and falls back to the constructor for any class
-    where it does not hold (tests/unit/firmware_interface/mavlink/test_link_codec.py checks every class of the dialect)."""
+    where it does not hold (tests/unit/firmware_interface/mavlink/test_link_codec.py checks
+    every class of the dialect)."""
 
     __slots__ = (
         "build",
@@ -229,7 +230,7 @@ class DecodePlan:
         build: _Builder = namespace["build"]
         return build
 
-    # Pays: it keeps every parse at 2x pymavlink or more (NAMED_VALUE_FLOAT: 2.4x, 2.0x without).
+    # Pays: every parse stays at 2x pymavlink or more (NAMED_VALUE_FLOAT 2.4x; 2.0x without).
     def _fast_builder(self, slow: _Builder) -> _Builder | None:
         cls = self.cls
         # The constructor's per-message attributes (the rest are class attributes of

@@ -2,10 +2,11 @@
 
 The same three programs as ``udt-sitl run --lockstep exact`` (their own objects, built as their
 process mains build them), joined by in-memory transports that carry the same MAVLink bytes
-(``firmware_interface.mavlink.memory``) instead of loopback sockets. Nothing runs by itself: the plant
-steps, and its read of the autopilot's answer steps the autopilot; the autopilot's wait for the
-companion's setpoint steps the companion. The exact lockstep's order becomes a chain of calls,
-and the records are byte for byte those of the socket run (a test compares them).
+(``firmware_interface.mavlink.memory``) instead of loopback sockets. Nothing runs by itself:
+the plant steps, and its read of the autopilot's answer steps the autopilot; the autopilot's
+wait for the companion's setpoint steps the companion. The exact lockstep's order becomes a
+chain of calls, and the records are byte for byte those of the socket run (a test compares
+them).
 
 Only the simulated autopilot runs in process; PX4 and ArduPilot stay programs of their own.
 """

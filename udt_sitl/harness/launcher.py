@@ -268,9 +268,9 @@ class Stack:
         # threads of its own that must not be squeezed onto one CPU)
         self.cpus = cpu_plan() if pin_cpus and autopilot == "sim" and not realtime else {}
         # the companion yields between its step's stages when it has no CPU of its own
-        self.share_cpu = bool(self.cpus) and "companion" not in self.cpus
-        if share_cpu is not None:
-            self.share_cpu = share_cpu
+        if share_cpu is None:
+            share_cpu = bool(self.cpus) and "companion" not in self.cpus
+        self.share_cpu = share_cpu
         self.offboard_via = offboard_via
         self.env = {**os.environ, "PYTHONUNBUFFERED": "1", **(extra_env or {})}
         self.programs: dict[str, Program] = {}

@@ -1,6 +1,6 @@
-"""In-memory transports (firmware_interface/mavlink/memory.py): chunks in order, a read of an empty end
-steps the peer's program first, a closed peer reads as a socket's end of stream, and a Link over
-a pipe carries the bytes a socket would."""
+"""In-memory transports (firmware_interface/mavlink/memory.py): chunks in order, a read of an
+empty end steps the peer's program first, a closed peer reads as a socket's end of stream, and
+a Link over a pipe carries the bytes a socket would."""
 
 from __future__ import annotations
 
