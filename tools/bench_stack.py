@@ -4,10 +4,13 @@ and the plant alone, measured in the same invocation (issue 6, "Speed").
 
     .venv/bin/python tools/bench_stack.py [--case 3] [--duration S] [--no-record] [--json]
                                           [--lockstep pipelined|exact] [--no-pin]
-                                          [--in-process]
+                                          [--in-process [--warm] [--breakdown]]
 
 With --in-process the three programs run in this interpreter (``udt-sitl run --in-process``),
-pinned with the plant alone to one CPU: stack.rtf is then start to end on one CPU.
+pinned with the plant alone to one CPU: stack.rtf is then start to end on one CPU. --warm adds
+stack_warm, a second run in the same interpreter (imports paid: what a sweep worker's later runs
+see). --breakdown times that run by program (wrappers at the programs' entry points, the time
+of a nested call given to the callee): breakdown.us_per_tick.
 
 Reported:
 - stack.rtf: sim time / wall time of the whole three-process run, start to end, and once sim
@@ -173,6 +176,65 @@ def in_process(case: int, duration: float | None, record: bool, out: Path) -> di
     }
 
 
+def _breakdown() -> tuple[dict[str, float], dict[str, int], Any]:
+    """Exclusive wall time by program in an in-process run: wrappers on the entry points.
+
+    Each wrapper costs about a microsecond a call (some 30 000 calls in case 3): small beside
+    the figures it splits. Returns (seconds by part, calls by part, undo)."""
+    from firmware_interface.autopilot.app import Autopilot
+    from firmware_interface.mavlink.codec import Parser
+    from firmware_interface.mavlink.link import Link
+    from firmware_interface.px4_sim import MavlinkPacker
+    from firmware_interface.tap import Tap
+    from sim.bridge import Px4Bridge, Px4Encoder
+    from sim.plant import Plant
+    from udt_sitl.harness import inprocess
+
+    pc = time.perf_counter
+    acc: dict[str, float] = {}
+    calls: dict[str, int] = {}
+    stack: list[list[Any]] = []  # [part, start of its current exclusive stretch]
+    undo: list[tuple[Any, str, Any]] = []
+
+    def wrap(owner: Any, name: str, part: str) -> None:
+        f = getattr(owner, name)
+
+        def timed(*a: Any, **k: Any) -> Any:
+            t = pc()
+            if stack:
+                top = stack[-1]
+                acc[top[0]] = acc.get(top[0], 0.0) + t - top[1]
+            stack.append([part, t])
+            try:
+                return f(*a, **k)
+            finally:
+                t2 = pc()
+                acc[part] = acc.get(part, 0.0) + t2 - stack.pop()[1]
+                calls[part] = calls.get(part, 0) + 1
+                if stack:
+                    stack[-1][1] = t2
+
+        undo.append((owner, name, f))
+        setattr(owner, name, timed)
+
+    wrap(Px4Bridge, "run", "plant (bridge)")
+    wrap(Plant, "step", "plant (physics and sensors)")
+    wrap(Px4Encoder, "tick", "plant (HIL encoding)")
+    wrap(Autopilot, "pump", "autopilot")
+    wrap(inprocess._Companion, "turn", "companion")
+    for name in ("log", "log_many", "text"):
+        wrap(Tap, name, "records (jsonl)")
+    wrap(Parser, "feed", "MAVLink parse")
+    wrap(Link, "encode", "MAVLink encode")
+    wrap(MavlinkPacker, "hil_actuator_controls", "MAVLink encode")
+
+    def restore() -> None:
+        for owner, name, f in reversed(undo):
+            setattr(owner, name, f)
+
+    return acc, calls, restore
+
+
 def main() -> int:
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -185,6 +247,8 @@ def main() -> int:
     p.add_argument("--lockstep", choices=("pipelined", "exact"), default="pipelined")
     p.add_argument("--no-pin", action="store_true", help="programs not pinned to CPUs")
     p.add_argument("--in-process", action="store_true", help="udt-sitl run --in-process, one CPU")
+    p.add_argument("--warm", action="store_true", help="and again in the same interpreter")
+    p.add_argument("--breakdown", action="store_true", help="the warm run's time by program")
     # A/B switches of the whole-process speed tricks (docs/PERFORMANCE.md)
     p.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", help="a scenario override"
@@ -201,6 +265,19 @@ def main() -> int:
             os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
         st = in_process(a.case, a.duration, not a.no_record, Path(a.out))
         a.lockstep = "exact, in process, one CPU"
+        if a.warm or a.breakdown:
+            parts = _breakdown() if a.breakdown else None
+            warm = in_process(a.case, a.duration, not a.no_record, Path(a.out + "-warm"))
+            if parts is not None:
+                acc, calls, restore = parts
+                restore()
+                ticks = warm["ticks"]
+                running = warm["sim_time_s"] / warm["rtf_running"]
+                warm["breakdown"] = {
+                    "us_per_tick": {k: 1e6 * v / ticks for k, v in acc.items()},
+                    "calls": calls,
+                    "running_us_per_tick": 1e6 * running / ticks,
+                }
     else:
         st = stack(
             a.case,
@@ -221,6 +298,9 @@ def main() -> int:
         "ratio_stack_over_plant": st["rtf"] / pl["rtf"],
         "ratio_running_over_plant": st["rtf_running"] / pl["rtf"],
     }
+    if a.in_process and (a.warm or a.breakdown):
+        result["stack_warm"] = warm
+        result["ratio_warm_over_plant"] = warm["rtf"] / pl["rtf"]
     if a.json:
         print(json.dumps(result, indent=2))
     else:
@@ -249,6 +329,16 @@ def main() -> int:
             f"ratio stack / plant alone:        {result['ratio_stack_over_plant']:.2f} "
             f"(running: {result['ratio_running_over_plant']:.2f})"
         )
+        if "stack_warm" in result:
+            w = result["stack_warm"]
+            print(
+                f"again in this interpreter:        {w['rtf']:.1f}x start to end, "
+                f"{w['rtf_running']:.1f}x running (ratio {result['ratio_warm_over_plant']:.2f})"
+            )
+            for k, v in sorted(
+                w.get("breakdown", {}).get("us_per_tick", {}).items(), key=lambda kv: -kv[1]
+            ):
+                print(f"  {k:<28} {v:6.1f} us per tick")
     return 0
 
 
