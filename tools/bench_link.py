@@ -3,7 +3,8 @@
 
     .venv/bin/python tools/bench_link.py [--number N] [--repeat R] [--json]
 
-Rows (CPU time, `time.process_time`, best of --repeat runs of --number calls each):
+Rows (CPU time, `time.process_time`, best of --repeat runs of --number calls each; ours and
+pymavlink's runs alternate, so that both see the host in the same state):
 
 * ``encode NAME``: ``Link.encode(msg)`` against pymavlink's ``msg.pack(mav)``;
 * ``parse NAME``: ``Link.feed(frame)`` of one frame against pymavlink's ``parse_buffer``;
@@ -42,6 +43,18 @@ from firmware_interface.mavlink import Link, mavlink2
 def _best_us(fn: Callable[[], object], number: int, repeat: int) -> float:
     t = timeit.repeat(fn, number=number, repeat=repeat, timer=time.process_time)
     return 1e6 * min(t) / number
+
+
+def _pair(
+    ours: Callable[[], object], ref: Callable[[], object], number: int, repeat: int
+) -> dict[str, float]:
+    """Ours against pymavlink, their runs alternated: a shared host's speed changes over
+    seconds (here up to 2x), and two series taken one after the other would see two hosts."""
+    t_ours, t_ref = [], []
+    for _ in range(repeat):
+        t_ours.append(_best_us(ours, number, 1))
+        t_ref.append(_best_us(ref, number, 1))
+    return {"ours_us": min(t_ours), "pymavlink_us": min(t_ref)}
 
 
 def _messages() -> list[Any]:
@@ -91,19 +104,16 @@ def run(number: int, repeat: int) -> dict[str, dict[str, float]]:
             name = msg.get_type()
             frame = link.encode(msg)
             frames.append(frame)
-            rows[f"encode {name}"] = {
-                "ours_us": _best_us(partial(link.encode, msg), number, repeat),
-                "pymavlink_us": _best_us(partial(msg.pack, ref), number, repeat),
-            }
-            rows[f"parse {name}"] = {
-                "ours_us": _best_us(partial(link.feed, frame), number, repeat),
-                "pymavlink_us": _best_us(partial(ref.parse_buffer, frame), number, repeat),
-            }
+            rows[f"encode {name}"] = _pair(
+                partial(link.encode, msg), partial(msg.pack, ref), number, repeat
+            )
+            rows[f"parse {name}"] = _pair(
+                partial(link.feed, frame), partial(ref.parse_buffer, frame), number, repeat
+            )
         dgram = b"".join(frames[:5])
-        rows["parse companion datagram"] = {
-            "ours_us": _best_us(lambda: link.feed(dgram), number, repeat),
-            "pymavlink_us": _best_us(lambda: ref.parse_buffer(dgram), number, repeat),
-        }
+        rows["parse companion datagram"] = _pair(
+            lambda: link.feed(dgram), lambda: ref.parse_buffer(dgram), number, repeat
+        )
     finally:
         link.close()
 
@@ -195,10 +205,11 @@ def run(number: int, repeat: int) -> dict[str, dict[str, float]]:
                 lambda: offboard_api.frame_flat(imu_link, w_imu, imu),
             ),
         ):
-            rows[name] = {"ours_us": _best_us(fn, number, repeat)}
             ref_fn = ref_only.get(name)
-            if ref_fn is not None:
-                rows[name]["pymavlink_us"] = _best_us(ref_fn, number, repeat)
+            if ref_fn is None:
+                rows[name] = {"ours_us": _best_us(fn, number, repeat)}
+            else:
+                rows[name] = _pair(fn, ref_fn, number, repeat)
     finally:
         imu_link.close()
     return rows

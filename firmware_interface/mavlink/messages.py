@@ -286,7 +286,7 @@ def _same_message(a: MAVLinkMessage, b: MAVLinkMessage) -> bool:
     return all(k == "_header" or getattr(a, k) == v for k, v in vb.items())
 
 
-# Pays: one generated packer call per message, ~3x faster than pymavlink's pack().
+# Pays: one generated packer call per message instead of pymavlink's pack() (docs/PERFORMANCE.md).
 class PackPlan:
     __slots__ = ("crc_extra", "id_hi", "id_lo", "msgid", "pack_fields", "size")
 
