@@ -724,9 +724,22 @@ class MissionConfig:
     )
 
 
+#: run.duration_s where the scenario leaves it unset, by autopilot: its start-up and the mission
+#: fit with room to spare (udt-autopilot arms at once and the mission takes about 30 s of sim
+#: time; PX4 arms about 17 s after boot; ArduPilot's GPS lock and EKF3 take about 40 s)
+DEFAULT_DURATION_S = {"sim": 40.0, "px4": 90.0, "ardupilot": 150.0}
+
+
 @dataclass(frozen=True)
 class RunConfig:
-    duration_s: float = _p(40.0, "s", 1.0, 3600.0, "sim time limit of the run")
+    duration_s: float | None = _p(
+        None,
+        "s",
+        1.0,
+        3600.0,
+        "sim time limit of the run (unset: 40 s on udt-autopilot, 90 s on PX4, 150 s on ArduPilot)",
+        optional=True,
+    )
     seed: int = _p(1, "", 0, 2**31 - 1, "seed of every random generator")
     sim_port: int = _p(4560, "", 1, 65535, "PX4 simulator TCP port (plant listens)")
     json_port: int = _p(9002, "", 1, 65535, "ArduPilot JSON UDP port (plant listens)")
@@ -742,6 +755,10 @@ class RunConfig:
     lockstep: bool = _p(True, "", desc="unpaced lockstep (as fast as the programs allow)")
     record: bool = _p(True, "", desc="write a Rerun recording")
     record_rate_hz: float = _p(50.0, "Hz", 1.0, 1000.0, "rate of time-series records")
+
+    def duration_for(self, autopilot: str) -> float:
+        """The sim-time limit of a run against autopilot ("sim", "px4" or "ardupilot")."""
+        return DEFAULT_DURATION_S[autopilot] if self.duration_s is None else self.duration_s
 
 
 @dataclass(frozen=True)

@@ -51,7 +51,12 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="pipelined lockstep (px4): one sensor period of actuator latency; udt-autopilot only",
     )
-    p.add_argument("--duration", type=float, default=None, help="sim seconds (run.duration_s)")
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="sim seconds (run.duration_s; unset: 90 for px4, 150 for ardupilot)",
+    )
     p.add_argument("--gui", action="store_true", help="PyBullet GUI")
     p.add_argument("--seed", type=int, default=None, help="random seed (run.seed)")
     p.add_argument("--record-to", default=None, help="write plant/truth records (JSON lines)")
@@ -202,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
             )
             port = bridge.listen()
             print(f"udt-sim: listening on udp:{args.host}:{port} (ardupilot)", flush=True)
-        bridge.run(run.duration_s)
+        bridge.run(run.duration_for(args.autopilot))
         tap.log(plant.time_us, "plant/end_s", plant.time_us * 1e-6)  # the run's sim time
         print(f"udt-sim: done at sim time {plant.time_us * 1e-6:.3f} s", flush=True)
         return EXIT_OK

@@ -104,7 +104,7 @@ def main() -> int:
                 res = run(s, Path(args.out) / name, record=False)
             else:
                 # real firmware: boot, EKF alignment and (ArduPilot) GPS lock come first
-                s = apply_overrides(s, duration_s=max(s.run.duration_s, 150.0))
+                s = apply_overrides(s, duration_s=max(s.run.duration_for(ap), 150.0))
                 res = run(
                     s,
                     Path(args.out) / ap / name,

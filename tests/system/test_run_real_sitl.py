@@ -20,7 +20,7 @@ from typing import Any
 
 import pytest
 
-from firmware_interface.scenario import Scenario, load_case
+from firmware_interface.scenario import DEFAULT_DURATION_S, Scenario, load_case, load_scenario
 from udt_sitl.harness import sitl
 from udt_sitl.harness.launcher import apply_overrides, run
 from udt_sitl.harness.summary import bound_failures, position_failures
@@ -72,6 +72,9 @@ def _fly_and_check(s: Scenario, autopilot: str, tmp_path: Path) -> Path:
         else sitl.ardupilot_sitl_params(s.arm.ardupilot_servo, src)
     )
     _check(res.out_dir, res.summary, autopilot, expected)
+    if s.run.duration_s is None:  # the run ran to the firmware's own limit, as the plant was told
+        ran = load_scenario(res.out_dir / "scenario.toml")
+        assert ran.run.duration_s == DEFAULT_DURATION_S[autopilot]
     if src == "mocap":
         # issue 12: the estimate within 2 cm of the truth (p95 |dz|, |dxy|, summary.py windows)
         comp = json.loads((res.out_dir / "companion.json").read_text())
@@ -83,13 +86,15 @@ def _fly_and_check(s: Scenario, autopilot: str, tmp_path: Path) -> Path:
 @PX4
 @pytest.mark.parametrize("case", [1, 2, 3, 4, 5, 6])
 def test_paper_case_with_real_px4(case: int, tmp_path: Path) -> None:
-    _fly_and_check(apply_overrides(load_case(case), duration_s=DURATION_S), "px4", tmp_path)
+    # the case as a user runs it (udt-sitl run --case N --autopilot px4): PX4's own limit
+    _fly_and_check(load_case(case), "px4", tmp_path)
 
 
 @ARDUPILOT
 @pytest.mark.parametrize("case", [1, 2, 3, 4, 5, 6])
 def test_paper_case_with_real_ardupilot(case: int, tmp_path: Path) -> None:
-    _fly_and_check(apply_overrides(load_case(case), duration_s=DURATION_S), "ardupilot", tmp_path)
+    # the case as a user runs it, GPS lock and EKF3 start-up in ArduPilot's own limit
+    _fly_and_check(load_case(case), "ardupilot", tmp_path)
 
 
 #: Two of the README's other poses, one on each side of the vertical: the bounds are not fitted

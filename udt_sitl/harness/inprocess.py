@@ -218,7 +218,7 @@ def _plant(
     bridge.attach(MemorySocket(conn_end))
     try:
         on_start(time.monotonic())  # the harness's start-up figure, not the plant's clock
-        bridge.run(run.duration_s)
+        bridge.run(run.duration_for("sim"))
         tap.log(plant.time_us, "plant/end_s", plant.time_us * 1e-6)
         print(f"udt-sim: done at sim time {plant.time_us * 1e-6:.3f} s", file=out)
         return EXIT_OK

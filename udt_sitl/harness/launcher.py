@@ -447,7 +447,7 @@ class Stack:
         argv += ["--speed", str(self.speed)] if self.realtime else ["--lockstep"]
         if self.lockstep == "pipelined" and ap == "px4":
             argv += ["--pipeline"]
-        argv += ["--duration", str(s.run.duration_s), "--seed", str(s.run.seed)]
+        argv += ["--duration", str(s.run.duration_for(self.autopilot)), "--seed", str(s.run.seed)]
         argv += ["--record-to", str(self.files["plant"])]
         if self.mocap_port:
             argv += ["--mocap-to", f"127.0.0.1:{self.mocap_port}"]
@@ -785,6 +785,8 @@ def run(
     from udt_sitl.companion.mission import plan_mission
 
     plan_mission(scenario)  # the arm's limits and the approach geometry (MissionPlanError)
+    if scenario.run.duration_s is None:  # the autopilot's limit, in the run folder's scenario
+        scenario = scenario.override({"run.duration_s": scenario.run.duration_for(opts.autopilot)})
     if (
         not opts.realtime
         and scenario.autopilot.companion_timeout_s >= scenario.run.lockstep_timeout_s
@@ -843,7 +845,9 @@ def _run_in_process(
     summary["rtf_running"] = summary["sim_time_s"] / running if running > 0 else float("nan")
     summary["returncodes"] = codes
     summary["why_not_ok"] = (
-        [] if summary["mission_ok"] else why_not_ok_of(scenario, out, ran.lines, codes, summary)
+        []
+        if summary["mission_ok"]
+        else why_not_ok_of(scenario, out, ran.lines, codes, summary, "sim")
     )
     summary["lockstep"] = "exact"
     summary["in_process"] = True
@@ -953,7 +957,8 @@ class _Session:
                 if opts.wall_timeout_s is not None
                 else max(
                     120.0,
-                    self.scenario.run.duration_s * (2.0 / opts.speed if opts.realtime else 1.0)
+                    self.scenario.run.duration_for(opts.autopilot)
+                    * (2.0 / opts.speed if opts.realtime else 1.0)
                     + 120.0,
                 )
             )
@@ -1107,7 +1112,12 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--observer", choices=("kalman", "hybrid"), help="observer feeding the force loop"
     )
-    p.add_argument("--duration", type=float, help="sim-time limit (s)")
+    p.add_argument(
+        "--duration",
+        type=float,
+        help="sim-time limit (s; default run.duration_s, unset: 40 on udt-autopilot, 90 on PX4, "
+        "150 on ArduPilot)",
+    )
     p.add_argument("--seed", type=int, help="seed of every random generator")
     p.add_argument("--out", default=None, help="run folder (default runs/<scenario>)")
     p.add_argument("--json", action="store_true", help="also print the summary as JSON")
@@ -1207,7 +1217,7 @@ def why_not_ok(stack: Stack, codes: dict[str, int | None], summary: dict[str, An
     the sim-time limit if the run reached it, and for each program that exited non-zero its
     last 'stopped:' line (or its last line)."""
     lines = {name: prog.lines for name, prog in stack.programs.items()}
-    return why_not_ok_of(stack.scenario, stack.out, lines, codes, summary)
+    return why_not_ok_of(stack.scenario, stack.out, lines, codes, summary, stack.autopilot)
 
 
 def why_not_ok_of(
@@ -1216,10 +1226,11 @@ def why_not_ok_of(
     lines: dict[str, list[str]],
     codes: dict[str, int | None],
     summary: dict[str, Any],
+    autopilot: str = "sim",
 ) -> list[str]:
     """``why_not_ok`` of a run folder and what each program printed."""
     out: list[str] = []
-    limit = scenario.run.duration_s
+    limit = scenario.run.duration_for(autopilot)
     if summary.get("final_phase") != "DONE" and summary.get("sim_time_s", 0.0) >= limit - 1e-6:
         out.append(
             f"the run reached its sim-time limit (run.duration_s = {limit:g} s, --duration) "

@@ -417,10 +417,10 @@ def plan(spec: Spec) -> list[Job]:
     return jobs
 
 
-def default_timeout_s(s: Scenario) -> float:
-    """--run-timeout's default: the scenario's sim time at half real time, plus two minutes
+def default_timeout_s(s: Scenario, autopilot: str = "sim") -> float:
+    """--run-timeout's default: the run's sim-time limit at half real time, plus two minutes
     of start-up and shut-down (two runs share each CPU of a loaded 2-CPU machine)."""
-    return 120.0 + 2.0 * s.run.duration_s
+    return 120.0 + 2.0 * s.run.duration_for(autopilot)
 
 
 def run_one(
@@ -862,7 +862,7 @@ def sweep(spec: Spec, out: Path, opts: SweepOptions, spec_text: str = "") -> Swe
             while queue and len(running) < slots:
                 j = queue.pop()
                 assert j.scenario is not None
-                timeout = opts.run_timeout_s or default_timeout_s(j.scenario)
+                timeout = opts.run_timeout_s or default_timeout_s(j.scenario, opts.autopilot)
                 keep = (
                     str((out / "runs" / f"run-{j.index:06d}").resolve()) if opts.keep_runs else None
                 )
