@@ -57,6 +57,12 @@ def cmd_model(args: argparse.Namespace) -> int:
         "singularity_margin_deg": d["singularity_margin_deg"],
         "dforce_droll_n_per_deg": d["dforce_droll_n_per_deg"],
     }
+    # the inputs as given, not back from radians (-60 would print as -59.99999999999999)
+    out["beta_deg"] = float(args.beta_deg)
+    if args.force_n is not None:
+        out["force_n"] = float(args.force_n)
+    else:
+        out["roll_deg"] = float(args.roll_deg)
     if args.json:
         print(json.dumps(out))
     else:

@@ -43,6 +43,7 @@ def test_inverse_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["model", "--beta-deg", "-60", "--force-n", "1.6895", "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
     assert {"roll_deg", "alpha_deg", "thrust_n", "force_z_n"} <= set(d)
+    assert d["beta_deg"] == -60.0 and d["force_n"] == 1.6895  # the inputs, exactly as given
     # Table I's force is rounded to 1e-4 N; dF/dphi = 0.19 N/deg, so roll is recovered to ~1e-3 deg.
     assert d["roll_deg"] == pytest.approx(-10.0, abs=2e-3)
     assert d["alpha_deg"] == pytest.approx(-50.0, abs=2e-3)
