@@ -23,6 +23,18 @@ from firmware_interface.scenario import ScenarioError, load_case
 from udt_sitl.companion import model
 from udt_sitl.harness.paper_table import print_table, table_rows
 
+#: the keys of ``udt-sitl model --beta-deg``'s output, in the order printed
+_MODEL_KEYS = (
+    "beta_deg",
+    "roll_deg",
+    "alpha_deg",
+    "force_n",
+    "thrust_n",
+    "force_z_n",
+    "singularity_margin_deg",
+    "dforce_droll_n_per_deg",
+)
+
 
 def cmd_model(args: argparse.Namespace) -> int:
     if args.table:
@@ -47,22 +59,11 @@ def cmd_model(args: argparse.Namespace) -> int:
     else:
         pose = model.pose_for_roll(beta, math.radians(args.roll_deg), g_t, t_max)
     d = pose.as_dict_deg()
-    out = {
-        "beta_deg": d["beta_deg"],
-        "roll_deg": d["roll_deg"],
-        "alpha_deg": d["alpha_deg"],
-        "force_n": d["force_n"],
-        "thrust_n": d["thrust_n"],
-        "force_z_n": d["force_z_n"],
-        "singularity_margin_deg": d["singularity_margin_deg"],
-        "dforce_droll_n_per_deg": d["dforce_droll_n_per_deg"],
-    }
     # the inputs as given, not back from radians (-60 would print as -59.99999999999999)
-    out["beta_deg"] = float(args.beta_deg)
-    if args.force_n is not None:
-        out["force_n"] = float(args.force_n)
-    else:
-        out["roll_deg"] = float(args.roll_deg)
+    d["beta_deg"] = float(args.beta_deg)
+    given = "force_n" if args.force_n is not None else "roll_deg"
+    d[given] = float(getattr(args, given))
+    out = {k: d[k] for k in _MODEL_KEYS}
     if args.json:
         print(json.dumps(out))
     else:
